@@ -1,0 +1,188 @@
+//! The linear-quadratic model of a switched system at one point, equations (2)–(3) of the paper.
+
+use super::Mode;
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+
+/// Second-order expansion of a running cost around `(x̄, ū)`, the `L̃_i` of equation (2):
+///
+/// `L̃(δx, δu) = q + 𝐪ᵀδx + 𝐫ᵀδu + δxᵀPδu + ½δxᵀQδx + ½δuᵀRδu`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CostQuadratic<const NX: usize, const NU: usize> {
+    /// `q`: the cost value.
+    pub value: f64,
+    /// `𝐪 = ∂L/∂x`.
+    pub dx: SVector<f64, NX>,
+    /// `𝐫 = ∂L/∂u`.
+    pub du: SVector<f64, NU>,
+    /// `Q = ∂²L/∂x²`.
+    pub dxx: SMatrix<f64, NX, NX>,
+    /// `R = ∂²L/∂u²`.
+    pub duu: SMatrix<f64, NU, NU>,
+    /// `P = ∂²L/∂x∂u`.
+    pub dxu: SMatrix<f64, NX, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Default for CostQuadratic<NX, NU> {
+    fn default() -> Self {
+        Self {
+            value: 0.0,
+            dx: SVector::zeros(),
+            du: SVector::zeros(),
+            dxx: SMatrix::zeros(),
+            duu: SMatrix::zeros(),
+            dxu: SMatrix::zeros(),
+        }
+    }
+}
+
+/// Second-order expansion of a terminal cost, `Φ̃(δx) = q_f + 𝐪_fᵀδx + ½δxᵀQ_fδx`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TerminalQuadratic<const NX: usize> {
+    /// `q_f`.
+    pub value: f64,
+    /// `𝐪_f = ∂Φ/∂x`.
+    pub dx: SVector<f64, NX>,
+    /// `Q_f = ∂²Φ/∂x²`.
+    pub dxx: SMatrix<f64, NX, NX>,
+}
+
+impl<const NX: usize> Default for TerminalQuadratic<NX> {
+    fn default() -> Self {
+        Self {
+            value: 0.0,
+            dx: SVector::zeros(),
+            dxx: SMatrix::zeros(),
+        }
+    }
+}
+
+/// Linearised state-input equality constraints `C δx + D δu + e = 0` (equation (3)).
+///
+/// Only the first `count ≤ NU` rows are active; the rest are kept zero.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StateInputEqualityLq<const NX: usize, const NU: usize> {
+    /// Number of active rows.
+    pub count: usize,
+    /// `C = ∂g₁/∂x`.
+    pub c: SMatrix<f64, NU, NX>,
+    /// `D = ∂g₁/∂u`.
+    pub d: SMatrix<f64, NU, NU>,
+    /// `e = g₁(x̄, ū)`.
+    pub e: SVector<f64, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Default for StateInputEqualityLq<NX, NU> {
+    fn default() -> Self {
+        Self {
+            count: 0,
+            c: SMatrix::zeros(),
+            d: SMatrix::zeros(),
+            e: SVector::zeros(),
+        }
+    }
+}
+
+/// Linearised state-only equality constraints `F δx + h = 0` (equation (3)); first `count ≤ NX`
+/// rows active.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StateEqualityLq<const NX: usize> {
+    /// Number of active rows.
+    pub count: usize,
+    /// `F = ∂g₂/∂x`.
+    pub f: SMatrix<f64, NX, NX>,
+    /// `h = g₂(x̄)`.
+    pub h: SVector<f64, NX>,
+}
+
+impl<const NX: usize> Default for StateEqualityLq<NX> {
+    fn default() -> Self {
+        Self {
+            count: 0,
+            f: SMatrix::zeros(),
+            h: SVector::zeros(),
+        }
+    }
+}
+
+/// Linearised inequality constraints `h + H_x δx + H_u δu ≥ 0`; first `count` rows active.
+///
+/// Storage is sized once to the model's capacity so that filling it never allocates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InequalityLq {
+    /// Number of active rows.
+    pub count: usize,
+    /// `h(x̄, ū)`.
+    pub value: DVector<f64>,
+    /// `∂h/∂x`, `capacity × NX`.
+    pub dx: DMatrix<f64>,
+    /// `∂h/∂u`, `capacity × NU`.
+    pub du: DMatrix<f64>,
+}
+
+impl InequalityLq {
+    /// Storage for up to `capacity` inequalities.
+    pub fn new(capacity: usize, nx: usize, nu: usize) -> Self {
+        Self {
+            count: 0,
+            value: DVector::zeros(capacity),
+            dx: DMatrix::zeros(capacity, nx),
+            du: DMatrix::zeros(capacity, nu),
+        }
+    }
+}
+
+/// Linearised flow map `δẋ = A δx + B δu` around `(x̄, ū)`, plus the flow value itself.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FlowLinear<const NX: usize, const NU: usize> {
+    /// `f(x̄, ū)`.
+    pub value: SVector<f64, NX>,
+    /// `A = ∂f/∂x`.
+    pub a: SMatrix<f64, NX, NX>,
+    /// `B = ∂f/∂u`.
+    pub b: SMatrix<f64, NX, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Default for FlowLinear<NX, NU> {
+    fn default() -> Self {
+        Self {
+            value: SVector::zeros(),
+            a: SMatrix::zeros(),
+            b: SMatrix::zeros(),
+        }
+    }
+}
+
+/// The whole LQ model of problem (1) at one point `(t, x̄, ū)`: flow, cost and constraints with
+/// their derivatives. One per time-grid point, allocated once and refilled every iteration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LqPoint<const NX: usize, const NU: usize> {
+    /// Time of the point.
+    pub t: f64,
+    /// Mode active at the point.
+    pub mode: Mode,
+    /// Linearised dynamics.
+    pub flow: FlowLinear<NX, NU>,
+    /// Quadratised running cost.
+    pub cost: CostQuadratic<NX, NU>,
+    /// Linearised state-input equalities.
+    pub state_input_eq: StateInputEqualityLq<NX, NU>,
+    /// Linearised state-only equalities.
+    pub state_eq: StateEqualityLq<NX>,
+    /// Linearised inequalities.
+    pub ineq: InequalityLq,
+}
+
+impl<const NX: usize, const NU: usize> LqPoint<NX, NU> {
+    /// Zeroed storage able to hold `inequality_capacity` inequalities.
+    pub fn new(inequality_capacity: usize) -> Self {
+        Self {
+            t: 0.0,
+            mode: Mode::default(),
+            flow: FlowLinear::default(),
+            cost: CostQuadratic::default(),
+            state_input_eq: StateInputEqualityLq::default(),
+            state_eq: StateEqualityLq::default(),
+            ineq: InequalityLq::new(inequality_capacity, NX, NU),
+        }
+    }
+}

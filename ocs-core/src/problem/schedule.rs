@@ -1,0 +1,242 @@
+//! Modes and mode schedules: the predefined sequence of subsystems and their switching times.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A subsystem (mode) of a switched system.
+///
+/// What a mode means is the model's business: the cartpole has one, a legged robot encodes its
+/// contact flags in it (bit `i` set = foot `i` in contact).
+#[derive(
+    Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Default, Serialize, Deserialize,
+)]
+pub struct Mode(pub u32);
+
+/// Why a [`ModeSchedule`] was rejected.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ScheduleError {
+    /// A schedule needs at least one mode.
+    #[error("a mode schedule needs at least one mode")]
+    NoModes,
+    /// `I` modes need `I − 1` switching times.
+    #[error("{modes} modes need {} switching times, got {events}", modes.saturating_sub(1))]
+    CountMismatch {
+        /// Number of modes given.
+        modes: usize,
+        /// Number of switching times given.
+        events: usize,
+    },
+    /// A switching time is NaN or infinite.
+    #[error("switching time {index} is not finite ({time})")]
+    NonFinite {
+        /// Index of the offending switching time.
+        index: usize,
+        /// Its value.
+        time: f64,
+    },
+    /// Switching times must increase strictly.
+    #[error("switching times must increase strictly: t[{index}] = {time} follows {previous}")]
+    NotIncreasing {
+        /// Index of the offending switching time.
+        index: usize,
+        /// Its value.
+        time: f64,
+        /// The switching time before it.
+        previous: f64,
+    },
+}
+
+/// A predefined mode sequence `σ_0 … σ_{I−1}` with switching times `t_1 < … < t_{I−1}`.
+///
+/// Mode `σ_i` is active on `[t_i, t_{i+1})`; the first mode extends to −∞ and the last to +∞, so
+/// a schedule can be queried at any time and a problem's horizon `[t_0, t_f]` may start or end
+/// anywhere in it. At a switching time the *new* mode is active (right-continuous).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModeSchedule {
+    modes: Vec<Mode>,
+    event_times: Vec<f64>,
+}
+
+impl ModeSchedule {
+    /// Validates and builds a schedule: one more mode than switching times, all times finite
+    /// and strictly increasing.
+    pub fn new(modes: Vec<Mode>, event_times: Vec<f64>) -> Result<Self, ScheduleError> {
+        if modes.is_empty() {
+            return Err(ScheduleError::NoModes);
+        }
+        if event_times.len() + 1 != modes.len() {
+            return Err(ScheduleError::CountMismatch {
+                modes: modes.len(),
+                events: event_times.len(),
+            });
+        }
+        for (index, &time) in event_times.iter().enumerate() {
+            if !time.is_finite() {
+                return Err(ScheduleError::NonFinite { index, time });
+            }
+            if index > 0 && time <= event_times[index - 1] {
+                return Err(ScheduleError::NotIncreasing {
+                    index,
+                    time,
+                    previous: event_times[index - 1],
+                });
+            }
+        }
+        Ok(Self { modes, event_times })
+    }
+
+    /// One mode, `Mode(0)`, active for all time.
+    pub fn single() -> Self {
+        Self::constant(Mode(0))
+    }
+
+    /// One given mode active for all time.
+    pub fn constant(mode: Mode) -> Self {
+        Self {
+            modes: vec![mode],
+            event_times: Vec::new(),
+        }
+    }
+
+    /// The mode sequence.
+    pub fn modes(&self) -> &[Mode] {
+        &self.modes
+    }
+
+    /// The switching times.
+    pub fn event_times(&self) -> &[f64] {
+        &self.event_times
+    }
+
+    /// Index `i` of the mode active at `t` (`t_i ≤ t < t_{i+1}`).
+    pub fn index_at(&self, t: f64) -> usize {
+        self.event_times.partition_point(|&te| te <= t)
+    }
+
+    /// The mode active at `t`.
+    pub fn mode_at(&self, t: f64) -> Mode {
+        self.modes[self.index_at(t)]
+    }
+
+    /// The pieces of `[t0, tf]` on which one mode is active, in order:
+    /// `(mode index, mode, start, end)`. Empty if `tf ≤ t0`.
+    pub fn intervals(
+        &self,
+        t0: f64,
+        tf: f64,
+    ) -> impl Iterator<Item = (usize, Mode, f64, f64)> + '_ {
+        let first = self.index_at(t0);
+        let last = if tf > t0 {
+            self.index_at_left(tf)
+        } else {
+            first
+        };
+        (first..=last).filter_map(move |i| {
+            let start = if i == first {
+                t0
+            } else {
+                self.event_times[i - 1]
+            };
+            let end = if i == last { tf } else { self.event_times[i] };
+            (end > start).then_some((i, self.modes[i], start, end))
+        })
+    }
+
+    /// Switching times strictly inside `(t0, tf)`.
+    pub fn events_within(&self, t0: f64, tf: f64) -> impl Iterator<Item = f64> + '_ {
+        self.event_times
+            .iter()
+            .copied()
+            .filter(move |&te| te > t0 && te < tf)
+    }
+
+    /// Index of the mode active just before `t` (left limit).
+    fn index_at_left(&self, t: f64) -> usize {
+        self.event_times.partition_point(|&te| te < t)
+    }
+}
+
+impl Default for ModeSchedule {
+    fn default() -> Self {
+        Self::single()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejects_each_kind_of_bad_schedule() {
+        assert_eq!(
+            ModeSchedule::new(vec![], vec![]),
+            Err(ScheduleError::NoModes)
+        );
+        assert_eq!(
+            ModeSchedule::new(vec![Mode(0), Mode(1)], vec![]),
+            Err(ScheduleError::CountMismatch {
+                modes: 2,
+                events: 0
+            })
+        );
+        assert_eq!(
+            ModeSchedule::new(vec![Mode(0)], vec![1.0]),
+            Err(ScheduleError::CountMismatch {
+                modes: 1,
+                events: 1
+            })
+        );
+        assert!(matches!(
+            ModeSchedule::new(vec![Mode(0), Mode(1)], vec![f64::NAN]),
+            Err(ScheduleError::NonFinite { index: 0, .. })
+        ));
+        assert!(matches!(
+            ModeSchedule::new(vec![Mode(0), Mode(1)], vec![f64::INFINITY]),
+            Err(ScheduleError::NonFinite { index: 0, .. })
+        ));
+        assert_eq!(
+            ModeSchedule::new(vec![Mode(0), Mode(1), Mode(2)], vec![1.0, 1.0]),
+            Err(ScheduleError::NotIncreasing {
+                index: 1,
+                time: 1.0,
+                previous: 1.0
+            })
+        );
+        assert_eq!(
+            ModeSchedule::new(vec![Mode(0), Mode(1), Mode(2)], vec![2.0, 1.0]),
+            Err(ScheduleError::NotIncreasing {
+                index: 1,
+                time: 1.0,
+                previous: 2.0
+            })
+        );
+        let msg = ModeSchedule::new(vec![Mode(0), Mode(1)], vec![])
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("2 modes need 1 switching times"), "{msg}");
+    }
+
+    #[test]
+    fn active_mode_is_right_continuous() {
+        let s = ModeSchedule::new(vec![Mode(3), Mode(5), Mode(3)], vec![1.0, 2.0]).unwrap();
+        assert_eq!(s.mode_at(-10.0), Mode(3));
+        assert_eq!(s.mode_at(0.999), Mode(3));
+        assert_eq!(s.mode_at(1.0), Mode(5));
+        assert_eq!(s.index_at(1.5), 1);
+        assert_eq!(s.mode_at(2.0), Mode(3));
+        assert_eq!(s.index_at(100.0), 2);
+    }
+
+    #[test]
+    fn intervals_cover_the_horizon_exactly() {
+        let s = ModeSchedule::new(vec![Mode(0), Mode(1), Mode(2)], vec![1.0, 2.0]).unwrap();
+        let v: Vec<_> = s.intervals(0.5, 2.0).collect();
+        assert_eq!(v, vec![(0, Mode(0), 0.5, 1.0), (1, Mode(1), 1.0, 2.0)]);
+        let v: Vec<_> = s.intervals(1.0, 3.0).collect();
+        assert_eq!(v, vec![(1, Mode(1), 1.0, 2.0), (2, Mode(2), 2.0, 3.0)]);
+        let v: Vec<_> = s.intervals(1.2, 1.8).collect();
+        assert_eq!(v, vec![(1, Mode(1), 1.2, 1.8)]);
+        assert_eq!(s.intervals(1.0, 1.0).count(), 0);
+        assert_eq!(s.events_within(1.0, 3.0).collect::<Vec<_>>(), vec![2.0]);
+    }
+}

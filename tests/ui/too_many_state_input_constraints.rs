@@ -1,0 +1,23 @@
+use ocs::{nalgebra::SVector, ConstraintVec, Mode, Scalar};
+
+struct Sys;
+
+#[ocs::system(states = 2, inputs = 1)]
+impl Sys {
+    #[flow]
+    fn flow<S: Scalar>(&self, _m: Mode, _t: f64, x: &SVector<S, 2>, _u: &SVector<S, 1>) -> SVector<S, 2> {
+        *x
+    }
+    #[running_cost]
+    fn cost<S: Scalar>(&self, _m: Mode, _t: f64, _x: &SVector<S, 2>, u: &SVector<S, 1>) -> S {
+        u[0] * u[0]
+    }
+    #[state_input_equality]
+    fn g1<S: Scalar>(&self, _m: Mode, _t: f64, _x: &SVector<S, 2>, u: &SVector<S, 1>) -> ConstraintVec<S, 2> {
+        let mut g = ConstraintVec::new();
+        g.push(u[0]);
+        g
+    }
+}
+
+fn main() {}
