@@ -26,13 +26,13 @@ pub const CARTPOLE_NU: usize = 1;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct Cartpole {
-    /// Cart mass `M` [kg]. Default 2.0.
+    /// Cart mass `M` \[kg\]. Default 2.0.
     pub cart_mass: f64,
-    /// Pole mass `m` [kg]. Default 0.2.
+    /// Pole mass `m` \[kg\]. Default 0.2.
     pub pole_mass: f64,
-    /// Pole length `L` [m] (uniform rod). Default 1.0.
+    /// Pole length `L` \[m\] (uniform rod). Default 1.0.
     pub pole_length: f64,
-    /// Gravity `g` [m/s²]. Default 9.81.
+    /// Gravity `g` \[m/s²\]. Default 9.81.
     pub gravity: f64,
     /// Input weight `R`. Default 0.1.
     pub input_weight: f64,
@@ -42,7 +42,7 @@ pub struct Cartpole {
     pub final_weight: [f64; 4],
     /// Target state `x*`. Default 0 (upright, at the origin, at rest).
     pub target: [f64; 4],
-    /// Input limit `u_max` [N]; `None` for no limit. Default `Some(5.0)`.
+    /// Input limit `u_max` \[N\]; `None` for no limit. Default `Some(5.0)`.
     pub input_limit: Option<f64>,
 }
 

@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod cartpole;
+pub mod legged;
 pub mod switched_linear;
 
 pub use cartpole::Cartpole;
