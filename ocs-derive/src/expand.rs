@@ -629,7 +629,46 @@ fn generate(
     // --- flow
     let flow_ident = &flow.ident;
     let flow_ad = add(flow);
+    let (_, _, where_c2) = imp.generics.split_for_impl();
+    let mut generics2 = imp.generics.clone();
+    generics2.params.insert(0, syn::parse_quote!('__a));
+    let (impl_params2, _, _) = generics2.split_for_impl();
+    let costate_def = quote! {
+        #[allow(non_camel_case_types)]
+        struct __Ocs_costate_flow<'__a, __T: ?Sized>(&'__a __T, #core::Mode, f64, &'__a #na::SVector<f64, __NX>);
+        impl #impl_params2 #core::ad::XuFunction<__NX, __NU> for __Ocs_costate_flow<'__a, #self_ty> #where_c2 {
+            type Output<__S: #core::Scalar> = __S;
+            #[inline(always)]
+            fn eval<__S: #core::Scalar>(
+                &self,
+                x: &#na::SVector<__S, __NX>,
+                u: &#na::SVector<__S, __NU>,
+            ) -> __S {
+                let f = <#self_ty>::#flow_ident::<__S>(self.0, self.1, self.2, x, u);
+                let mut acc = __S::from(0.0);
+                for i in 0..__NX {
+                    acc += f[i] * self.3[i];
+                }
+                acc
+            }
+        }
+    };
     let flow_methods = quote! {
+        #[inline]
+        fn flow_costate_quadratic(&self, mode: #core::Mode, t: f64, x: &#x_ty, u: &#u_ty, costate: &#x_ty, out: &mut #core::CostQuadratic<__NX, __NU>) -> bool {
+            let #core::CostQuadratic { value, dx, du, dxx, duu, dxu } = out;
+            *value = #core::ad::hessian::<_, __NX, __NU, __W>(
+                &__Ocs_costate_flow(self, mode, t, costate), x, u,
+                |j, v| if j < __NX { dx[j] = v } else { du[j - __NX] = v },
+                |i, j, v| match (i < __NX, j < __NX) {
+                    (true, true) => dxx[(i, j)] = v,
+                    (false, false) => duu[(i - __NX, j - __NX)] = v,
+                    (true, false) => dxu[(i, j - __NX)] = v,
+                    (false, true) => {}
+                },
+            );
+            true
+        }
         #[inline]
         fn flow(&self, mode: #core::Mode, t: f64, x: &#x_ty, u: &#u_ty) -> #x_ty {
             <#self_ty>::#flow_ident::<f64>(self, mode, t, x, u)
@@ -907,6 +946,7 @@ fn generate(
             const __WX: usize = #chunk_x;
             #(#capacity_asserts)*
             #(#defs)*
+            #costate_def
             impl #impl_g #core::SwitchedSystem<__NX, __NU> for #self_ty #where_c {
                 fn capacities(&self) -> #core::ConstraintCapacities {
                     #core::ConstraintCapacities { state_input: #cap1, state: #cap2, inequality: #cap3 }

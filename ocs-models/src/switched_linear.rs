@@ -23,8 +23,10 @@ pub struct SwitchedLinear {
     pub r: SMatrix<f64, 2, 2>,
     /// Terminal weight `Q_f`, charged at the end of every mode.
     pub qf: SMatrix<f64, 3, 3>,
-    /// Enables the equality constraints of modes 1 and 2.
-    pub constrained: bool,
+    /// Enables the state-input equality of mode 1.
+    pub input_constraint: bool,
+    /// Enables the state-only equality of mode 2.
+    pub state_constraint: bool,
 }
 
 impl Default for SwitchedLinear {
@@ -43,7 +45,8 @@ impl Default for SwitchedLinear {
             q: SMatrix::from_diagonal(&SVector::from([1.0, 0.5, 0.2])),
             r: SMatrix::<f64, 2, 2>::new(0.5, 0.1, 0.1, 0.8),
             qf: SMatrix::from_diagonal(&SVector::from([2.0, 1.0, 1.0])),
-            constrained: true,
+            input_constraint: true,
+            state_constraint: true,
         }
     }
 }
@@ -97,7 +100,7 @@ impl SwitchedLinear {
         u: &SVector<S, 2>,
     ) -> ConstraintVec<S, 1> {
         let mut g = ConstraintVec::new();
-        if self.constrained && Self::index(mode) == 1 {
+        if self.input_constraint && Self::index(mode) == 1 {
             g.push(u[0] + u[1] - x[0] * 0.5);
         }
         g
@@ -107,7 +110,7 @@ impl SwitchedLinear {
     #[state_equality]
     pub fn g2<S: Scalar>(&self, mode: Mode, _t: f64, x: &SVector<S, 3>) -> ConstraintVec<S, 1> {
         let mut g = ConstraintVec::new();
-        if self.constrained && Self::index(mode) == 2 {
+        if self.state_constraint && Self::index(mode) == 2 {
             g.push(x[2] - 0.1);
         }
         g

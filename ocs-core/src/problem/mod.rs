@@ -191,6 +191,22 @@ pub trait SwitchedSystem<const NX: usize, const NU: usize>: Send + Sync {
         Ok(())
     }
 
+    /// The second-order expansion of the costate-weighted flow `λᵀf(x, u)`: value, gradient
+    /// `[A B]ᵀλ` and Hessian `Σ_i λ_i ∇²f_i` into `out`. Solvers add its Hessian to the cost's
+    /// to use the Hamiltonian's curvature (DDP-like) instead of Gauss-Newton's. Returns false
+    /// when the model does not provide it (the default).
+    fn flow_costate_quadratic(
+        &self,
+        _mode: Mode,
+        _t: f64,
+        _x: &SVector<f64, NX>,
+        _u: &SVector<f64, NU>,
+        _costate: &SVector<f64, NX>,
+        _out: &mut CostQuadratic<NX, NU>,
+    ) -> bool {
+        false
+    }
+
     /// False when a cost's Hessian is a Gauss-Newton approximation `JᵀJ` of a least-squares
     /// cost, so a derivative check must not compare it with finite differences.
     fn cost_hessian_is_exact(&self) -> bool {

@@ -1,0 +1,819 @@
+//! Continuous-time constrained SLQ for switched systems (section II-A and Algorithm 1).
+//!
+//! One iteration:
+//! 1. **LQ approximation** of problem (1) at every point of the nominal trajectory's time grid,
+//!    in parallel over the points ([`SwitchedSystem::lq_model`], then the constraint projection
+//!    of [`riccati`]).
+//! 2. **Backward pass**: the Riccati-like equations integrated backward with the adaptive
+//!    integrator over every grid segment (the LQ data linear in time inside a segment), the
+//!    terminal costs `Φ_i` added at the switching times; then the controller update at every
+//!    point, in parallel.
+//! 3. **Line search** over `α = α_max, α_max/2, … ≥ α_min`: candidates are rolled out in parallel
+//!    batches; among those meeting the Armijo condition the lowest merit wins. The winning
+//!    rollout is the next iteration's nominal trajectory, so each iteration integrates the
+//!    system only in its line search (the first nominal comes from the initial policy).
+//!
+//! Inequalities are handled by the paper's projection in every rollout, or by a relaxed
+//! log-barrier added to the cost (see [`InequalityMethod`]); state-only equalities by the
+//! penalty `½ρ‖g₂‖²` with ρ growing each iteration.
+
+pub mod riccati;
+pub(crate) mod rollout;
+mod settings;
+
+pub use settings::{
+    HessianApproximation, InequalityMethod, LineSearchSettings, SettingsError, SlqSettings,
+};
+
+use crate::integrate::{IntegrationStats, Integrator, IntegratorError};
+use crate::problem::{
+    CostQuadratic, LqPoint, Mode, ModelError, Problem, SwitchedSystem, TerminalQuadratic,
+};
+use crate::trajectory::{Policy, Trajectory, ValueFunction};
+use nalgebra::SVector;
+use rayon::prelude::*;
+use riccati::{riccati_rhs, ControllerUpdate, ProjectedLq, ProjectionFailure, RiccatiState};
+use rollout::{relaxed_barrier, rollout, Control, Horizon, Rollout};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::time::Instant;
+use thiserror::Error;
+
+/// Bad input or numerical breakdown. Not converging is not an error (see [`Status`]).
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SolverError {
+    /// Invalid settings.
+    #[error(transparent)]
+    Settings(#[from] SettingsError),
+    /// The horizon `[t0, tf]` is empty or not finite.
+    #[error("the horizon [{t0}, {tf}] is empty or not finite")]
+    EmptyHorizon {
+        /// Start.
+        t0: f64,
+        /// Final time.
+        tf: f64,
+    },
+    /// The initial state has a NaN or infinite entry.
+    #[error("the initial state is not finite")]
+    NonFiniteInitialState,
+    /// The initial policy's rollout failed (diverged, non-finite state, too many steps).
+    #[error("forward pass: {0}")]
+    Forward(#[from] IntegratorError),
+    /// The backward pass failed to integrate.
+    #[error("backward pass: {0}")]
+    Backward(IntegratorError),
+    /// A model function failed.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The model's derivatives are not finite.
+    #[error("the LQ model is not finite at t = {t} (mode {mode:?})")]
+    NonFiniteModel {
+        /// Time.
+        t: f64,
+        /// Mode.
+        mode: Mode,
+    },
+    /// `R = ∂²L/∂u²` is not positive definite.
+    #[error("the input cost Hessian R is not positive definite at t = {t} (mode {mode:?})")]
+    InputCostNotPositiveDefinite {
+        /// Time.
+        t: f64,
+        /// Mode.
+        mode: Mode,
+    },
+    /// `DR⁻¹Dᵀ` is singular: the state-input constraints are not of full row rank in `u`.
+    #[error(
+        "the state-input constraints are not of full row rank in u at t = {t} (mode {mode:?})"
+    )]
+    SingularConstraintJacobian {
+        /// Time.
+        t: f64,
+        /// Mode.
+        mode: Mode,
+    },
+    /// The value function became NaN or infinite.
+    #[error("the value function is not finite at t = {t}")]
+    NonFiniteValueFunction {
+        /// Time.
+        t: f64,
+    },
+}
+
+/// How a solve ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Status {
+    /// Relative merit change and constraint violation below their tolerances.
+    Converged,
+    /// The iteration limit was reached first.
+    MaxIterations,
+    /// No step length decreased the merit: the solution cannot be improved from here.
+    Stalled,
+}
+
+/// One line of the iteration log.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct IterationLog {
+    /// Iteration number, from 0.
+    pub iteration: usize,
+    /// Cost of the trajectory after the iteration's step.
+    pub cost: f64,
+    /// Merit of it (cost + penalties).
+    pub merit: f64,
+    /// ISE of the state-input equalities after the step.
+    pub ise_state_input: f64,
+    /// ISE of the state-only equalities after the step.
+    pub ise_state: f64,
+    /// Step taken (0 if none).
+    pub alpha: f64,
+    /// State-only penalty ρ used.
+    pub penalty: f64,
+    /// Cost the LQ value function predicted for the full step.
+    pub predicted_cost: f64,
+    /// Grid points of the nominal trajectory the iteration linearised around.
+    pub grid_points: usize,
+    /// Accepted steps of the forward pass that produced that nominal.
+    pub forward_steps: usize,
+    /// Accepted steps of the backward pass.
+    pub backward_steps: usize,
+    /// Rollouts in the line search.
+    pub line_search_rollouts: usize,
+    /// Forward pass (the rollout that produced the nominal) [ms].
+    pub forward_ms: f64,
+    /// LQ approximation [ms].
+    pub lq_ms: f64,
+    /// Backward pass and controller update [ms].
+    pub backward_ms: f64,
+    /// Line search [ms].
+    pub line_search_ms: f64,
+}
+
+/// The result of a solve.
+#[derive(Clone, Debug, Default)]
+pub struct Solution<const NX: usize, const NU: usize> {
+    /// How it ended.
+    pub status: Option<Status>,
+    /// Cost of `trajectory`.
+    pub cost: f64,
+    /// Merit of `trajectory`.
+    pub merit: f64,
+    /// ISE of the state-input equalities along `trajectory`.
+    pub ise_state_input: f64,
+    /// ISE of the state-only equalities along `trajectory`.
+    pub ise_state: f64,
+    /// The optimised trajectory (the rollout of `policy`).
+    pub trajectory: Trajectory<NX, NU>,
+    /// The optimised feedback policy `u = u_ff(t) + K(t) x`.
+    pub policy: Policy<NX, NU>,
+    /// The value function of the last LQ approximation.
+    pub value: ValueFunction<NX>,
+    /// One line per iteration.
+    pub iterations: Vec<IterationLog>,
+}
+
+impl<const NX: usize, const NU: usize> Solution<NX, NU> {
+    /// True when the solve converged.
+    pub fn converged(&self) -> bool {
+        self.status == Some(Status::Converged)
+    }
+}
+
+/// Solver-owned buffers, allocated on first use and reused.
+struct Workspace<const NX: usize, const NU: usize> {
+    breaks: Vec<(f64, bool)>,
+    nominal: Rollout<NX, NU>,
+    candidates: Vec<Rollout<NX, NU>>,
+    candidate_failed: Vec<bool>,
+    lq: Vec<LqPoint<NX, NU>>,
+    proj: Vec<ProjectedLq<NX, NU>>,
+    /// Projection without the pinned inequalities, at points where some are pinned.
+    proj_free: Vec<ProjectedLq<NX, NU>>,
+    /// Number of inequality rows appended to the equalities at each point (projection method).
+    pinned: Vec<usize>,
+    value: Vec<RiccatiState<NX>>,
+    update: Vec<ControllerUpdate<NX, NU>>,
+    backward: Integrator<RiccatiState<NX>>,
+    interp: ProjectedLq<NX, NU>,
+    terminal: TerminalQuadratic<NX>,
+    inequality_capacity: usize,
+}
+
+impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
+    fn new(settings: &SlqSettings, threads: usize, inequality_capacity: usize) -> Self {
+        let batch = if settings.line_search.batch == 0 {
+            threads
+        } else {
+            settings.line_search.batch
+        };
+        let n_alpha = alpha_count(&settings.line_search);
+        let n_cand = batch.clamp(1, n_alpha);
+        Self {
+            breaks: Vec::new(),
+            nominal: Rollout::new(settings, inequality_capacity),
+            candidates: (0..n_cand)
+                .map(|_| Rollout::new(settings, inequality_capacity))
+                .collect(),
+            candidate_failed: vec![false; n_cand],
+            lq: Vec::new(),
+            proj: Vec::new(),
+            proj_free: Vec::new(),
+            pinned: Vec::new(),
+            value: Vec::new(),
+            update: Vec::new(),
+            backward: Integrator::new(settings.backward.clone(), &RiccatiState::default()),
+            interp: ProjectedLq::default(),
+            terminal: TerminalQuadratic::default(),
+            inequality_capacity,
+        }
+    }
+}
+
+fn alpha_count(ls: &LineSearchSettings) -> usize {
+    let mut n = 0;
+    let mut a = ls.max_step;
+    while a >= ls.min_step * (1.0 - 1e-12) {
+        n += 1;
+        a *= 0.5;
+    }
+    n.max(1)
+}
+
+/// The SLQ solver: settings, a thread pool and a workspace, reused across solves.
+pub struct Slq<const NX: usize, const NU: usize> {
+    settings: SlqSettings,
+    pool: Arc<rayon::ThreadPool>,
+    ws: Option<Workspace<NX, NU>>,
+    solution: Solution<NX, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Slq<NX, NU> {
+    /// A solver with validated settings and its own thread pool.
+    pub fn new(settings: SlqSettings) -> Result<Self, SolverError> {
+        settings.validate()?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(settings.threads)
+            .thread_name(|i| format!("ocs-slq-{i}"))
+            .build()
+            .map_err(|_| SettingsError::Invalid {
+                field: "threads".into(),
+                reason: "thread pool could not be created",
+            })?;
+        let mut solution = Solution::default();
+        solution.iterations.reserve(settings.max_iterations);
+        Ok(Self {
+            settings,
+            pool: Arc::new(pool),
+            ws: None,
+            solution,
+        })
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &SlqSettings {
+        &self.settings
+    }
+
+    /// Threads in the solver's pool.
+    pub fn threads(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+
+    /// The last solution.
+    pub fn solution(&self) -> &Solution<NX, NU> {
+        &self.solution
+    }
+
+    /// Solves `problem` from `(t0, x0)` to its final time, starting from `warm_start` (for
+    /// instance a previous solution's policy) or from `u = 0`.
+    ///
+    /// On a warm workspace (same problem size as before) its iterations allocate nothing (the
+    /// only allocation is rayon's: entering the pool queues one job, and its queue takes a new
+    /// block every 63 jobs).
+    pub fn solve<Sys>(
+        &mut self,
+        problem: &Problem<Sys>,
+        t0: f64,
+        x0: &SVector<f64, NX>,
+        warm_start: Option<&Policy<NX, NU>>,
+    ) -> Result<&Solution<NX, NU>, SolverError>
+    where
+        Sys: SwitchedSystem<NX, NU>,
+    {
+        // The whole solve runs on the pool, so its parallel loops start from a worker thread
+        // (no job is injected from outside per loop).
+        let pool = Arc::clone(&self.pool);
+        pool.install(|| self.solve_on_pool(problem, t0, x0, warm_start))?;
+        Ok(&self.solution)
+    }
+
+    fn solve_on_pool<Sys>(
+        &mut self,
+        problem: &Problem<Sys>,
+        t0: f64,
+        x0: &SVector<f64, NX>,
+        warm_start: Option<&Policy<NX, NU>>,
+    ) -> Result<(), SolverError>
+    where
+        Sys: SwitchedSystem<NX, NU>,
+    {
+        let tf = problem.final_time();
+        if !(t0.is_finite() && tf.is_finite() && tf > t0) {
+            return Err(SolverError::EmptyHorizon { t0, tf });
+        }
+        if !x0.iter().all(|v| v.is_finite()) {
+            return Err(SolverError::NonFiniteInitialState);
+        }
+        let sys = &problem.system;
+        let cap = sys.capacities().inequality;
+        if self
+            .ws
+            .as_ref()
+            .is_none_or(|w| w.inequality_capacity != cap)
+        {
+            self.ws = Some(Workspace::new(
+                &self.settings,
+                self.pool.current_num_threads(),
+                cap,
+            ));
+        }
+        let ws = self.ws.as_mut().expect("workspace was just created");
+        let settings = &self.settings;
+        let sol = &mut self.solution;
+
+        ws.breaks.clear();
+        ws.breaks
+            .extend(problem.schedule().events_within(t0, tf).map(|t| (t, true)));
+        let horizon = Horizon {
+            schedule: problem.schedule(),
+            t0,
+            tf,
+            breaks: &ws.breaks,
+        };
+
+        let control = match warm_start {
+            Some(p) if !p.is_empty() => Control::Policy(p),
+            _ => Control::Zero,
+        };
+        rollout(sys, &horizon, x0, &control, settings, &mut ws.nominal)?;
+
+        let mut rho = settings.state_penalty;
+        let w_merit = settings.constraint_merit_weight;
+        sol.iterations.clear();
+        sol.status = None;
+        let mut status = Status::MaxIterations;
+        let mut forward_ms = ws.nominal.summary.seconds * 1e3;
+        let mut forward_steps = ws.nominal.summary.stats.accepted;
+        for iteration in 0..settings.max_iterations {
+            let n = ws.nominal.traj.len();
+            // --- LQ approximation, in parallel over the points, then the backward pass; with
+            // the Hamiltonian's curvature once a previous value function gives the costate,
+            // falling back to Gauss-Newton if that makes the backward pass diverge.
+            while ws.lq.len() < n {
+                ws.lq.push(sys.create_lq_point());
+                ws.proj.push(ProjectedLq::default());
+                ws.proj_free.push(ProjectedLq::default());
+                ws.pinned.push(0);
+                ws.value.push(RiccatiState::default());
+                ws.update.push(ControllerUpdate::default());
+            }
+            let traj = &ws.nominal.traj;
+            let mut hamiltonian =
+                settings.hessian == HessianApproximation::Hamiltonian && iteration > 0;
+            let (lq_ms, backward_ms, bstats) = loop {
+                let clock = Instant::now();
+                let costate = hamiltonian.then_some(&sol.value);
+                lq_step(
+                    sys,
+                    settings,
+                    traj,
+                    &ws.nominal.projected,
+                    costate,
+                    rho,
+                    &mut ws.lq[..n],
+                    &mut ws.proj[..n],
+                    &mut ws.proj_free[..n],
+                    &mut ws.pinned[..n],
+                )?;
+                let lq_ms = clock.elapsed().as_secs_f64() * 1e3;
+                let clock = Instant::now();
+                let end = RiccatiState::default();
+                let result = backward_range(
+                    sys,
+                    traj,
+                    &ws.proj[..n],
+                    &mut ws.value[..n],
+                    &mut ws.backward,
+                    &mut ws.interp,
+                    &mut ws.terminal,
+                    0,
+                    n - 1,
+                    &end,
+                );
+                match result {
+                    Ok(stats) => break (lq_ms, clock.elapsed().as_secs_f64() * 1e3, stats),
+                    Err(SolverError::NonFiniteValueFunction { .. } | SolverError::Backward(_))
+                        if hamiltonian =>
+                    {
+                        hamiltonian = false;
+                    }
+                    Err(e) => return Err(e),
+                }
+            };
+            let clock = Instant::now();
+            // The nominal cost-to-go completes s₀ (see `riccati`).
+            for (k, v) in ws.value[..n].iter_mut().enumerate() {
+                v.s0 += ws.nominal.running_to_go(k, rho);
+            }
+            let (proj, proj_free, value) = (&ws.proj[..n], &ws.proj_free[..n], &ws.value[..n]);
+            let (lq, pinned) = (&ws.lq[..n], &ws.pinned[..n]);
+            {
+                ws.update[..n]
+                    .par_iter_mut()
+                    .enumerate()
+                    .for_each(|(k, up)| {
+                        if pinned[k] > 0 {
+                            // Release the pinned inequalities when the step without them keeps
+                            // them satisfied (their multipliers would have the wrong sign).
+                            up.compute(&proj_free[k], &value[k]);
+                            if free_step_is_feasible(&lq[k], pinned[k], up) {
+                                return;
+                            }
+                        }
+                        up.compute(&proj[k], &value[k]);
+                    });
+            }
+            let backward_ms = backward_ms + clock.elapsed().as_secs_f64() * 1e3;
+
+            // --- Line search.
+            let clock = Instant::now();
+            let merit0 = ws.nominal.summary.merit(rho, w_merit);
+            let predicted = value[0].s0;
+            let descent = (merit0 - predicted).max(0.0);
+            let ls = &settings.line_search;
+            let n_alpha = alpha_count(ls);
+            let batch = ws.candidates.len();
+            let mut chosen: Option<(usize, f64)> = None;
+            let mut rollouts = 0;
+            let mut first = 0;
+            while first < n_alpha && chosen.is_none() {
+                let count = batch.min(n_alpha - first);
+                let update = &ws.update[..n];
+                let nominal = &ws.nominal.traj;
+                let failed = &mut ws.candidate_failed[..count];
+                {
+                    ws.candidates[..count]
+                        .par_iter_mut()
+                        .zip(failed.par_iter_mut())
+                        .enumerate()
+                        .try_for_each(|(c, (ro, failed))| {
+                            let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
+                            let control = Control::Step {
+                                nominal,
+                                update,
+                                alpha,
+                            };
+                            match rollout(sys, &horizon, x0, &control, settings, ro) {
+                                Ok(()) => {
+                                    *failed = false;
+                                    Ok(())
+                                }
+                                // A diverging candidate is a rejected step, not an error.
+                                Err(SolverError::Forward(_)) => {
+                                    *failed = true;
+                                    Ok(())
+                                }
+                                Err(e) => Err(e),
+                            }
+                        })?;
+                }
+                rollouts += count;
+                let mut best = f64::INFINITY;
+                for c in 0..count {
+                    if ws.candidate_failed[c] {
+                        continue;
+                    }
+                    let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
+                    let m = ws.candidates[c].summary.merit(rho, w_merit);
+                    if m.is_finite() && m <= merit0 - ls.armijo * alpha * descent && m < best {
+                        best = m;
+                        chosen = Some((c, alpha));
+                    }
+                }
+                first += count;
+            }
+            let line_search_ms = clock.elapsed().as_secs_f64() * 1e3;
+
+            // --- Policy and value of this iteration, on the grid they were computed on.
+            let alpha = chosen.map_or(0.0, |c| c.1);
+            record_policy(&mut sol.policy, &ws.nominal.traj, &ws.update[..n], alpha);
+            record_value(&mut sol.value, &ws.nominal.traj, &ws.value[..n]);
+            if let Some((c, _)) = chosen {
+                std::mem::swap(&mut ws.nominal, &mut ws.candidates[c]);
+            }
+            let s = ws.nominal.summary;
+            let merit = s.merit(rho, w_merit);
+            sol.iterations.push(IterationLog {
+                iteration,
+                cost: s.cost,
+                merit,
+                ise_state_input: s.ise1,
+                ise_state: s.ise2,
+                alpha,
+                penalty: rho,
+                predicted_cost: predicted,
+                grid_points: n,
+                forward_steps,
+                backward_steps: bstats.accepted,
+                line_search_rollouts: rollouts,
+                forward_ms,
+                lq_ms,
+                backward_ms,
+                line_search_ms,
+            });
+            forward_ms = s.seconds * 1e3;
+            forward_steps = s.stats.accepted;
+            if chosen.is_none() {
+                status = Status::Stalled;
+                break;
+            }
+            let rel = (merit0 - merit).abs() / merit.abs().max(1.0);
+            if rel < settings.cost_tolerance && s.ise1 < settings.constraint_tolerance {
+                status = Status::Converged;
+                break;
+            }
+            rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+        }
+        let s = ws.nominal.summary;
+        sol.status = Some(status);
+        sol.cost = s.cost;
+        sol.merit = s.merit(rho, w_merit);
+        sol.ise_state_input = s.ise1;
+        sol.ise_state = s.ise2;
+        sol.trajectory.assign(&ws.nominal.traj);
+        Ok(())
+    }
+}
+
+/// Tolerance on `h` below which a projected inequality counts as active.
+const ACTIVE_TOLERANCE: f64 = 1e-6;
+
+/// Appends the active linearised inequalities of a projected point to its state-input
+/// equalities (so the backward pass models the projection); returns how many.
+fn pin_active_inequalities<const NX: usize, const NU: usize>(lq: &mut LqPoint<NX, NU>) -> usize {
+    let LqPoint {
+        state_input_eq: eq,
+        ineq,
+        ..
+    } = lq;
+    let mut added = 0;
+    for i in 0..ineq.count {
+        if eq.count >= NU {
+            break;
+        }
+        if ineq.value[i] <= ACTIVE_TOLERANCE {
+            let row = eq.count;
+            for j in 0..NX {
+                eq.c[(row, j)] = ineq.dx[(i, j)];
+            }
+            for j in 0..NU {
+                eq.d[(row, j)] = ineq.du[(i, j)];
+            }
+            eq.e[row] = ineq.value[i];
+            eq.count += 1;
+            added += 1;
+        }
+    }
+    added
+}
+
+/// Whether the full feedforward step `l + lₑ` of `up` satisfies the last `pinned` rows of the
+/// linearised equalities as inequalities, `e + D δu ≥ 0`.
+fn free_step_is_feasible<const NX: usize, const NU: usize>(
+    lq: &LqPoint<NX, NU>,
+    pinned: usize,
+    up: &ControllerUpdate<NX, NU>,
+) -> bool {
+    let eq = &lq.state_input_eq;
+    let du = up.l + up.le;
+    (eq.count - pinned..eq.count).all(|i| eq.e[i] + (eq.d.row(i) * du)[0] >= -ACTIVE_TOLERANCE)
+}
+
+/// The LQ model and its projection at every grid point, in parallel.
+#[allow(clippy::too_many_arguments)]
+fn lq_step<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    settings: &SlqSettings,
+    traj: &Trajectory<NX, NU>,
+    projected: &[bool],
+    costate: Option<&ValueFunction<NX>>,
+    rho: f64,
+    lq: &mut [LqPoint<NX, NU>],
+    proj: &mut [ProjectedLq<NX, NU>],
+    proj_free: &mut [ProjectedLq<NX, NU>],
+    pinned: &mut [usize],
+) -> Result<(), SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let barrier = match settings.inequality {
+        InequalityMethod::RelaxedBarrier { mu, delta } => Some((mu, delta)),
+        InequalityMethod::Projection { .. } => None,
+    };
+    {
+        lq.par_iter_mut()
+            .zip(proj.par_iter_mut())
+            .zip(proj_free.par_iter_mut().zip(pinned.par_iter_mut()))
+            .enumerate()
+            .try_for_each(|(k, ((lq, pj), (pj_free, pinned)))| {
+                let (t, mode) = (traj.times[k], traj.modes[k]);
+                let (x, u) = (&traj.states[k], &traj.inputs[k]);
+                sys.lq_model(mode, t, x, u, lq)?;
+                if let Some((mu, delta)) = barrier {
+                    add_barrier(lq, mu, delta);
+                }
+                if let Some(v) = costate {
+                    add_costate_curvature(sys, lq, &v.gradient_at(t, x), x, u);
+                }
+                if !lq_is_finite(lq) {
+                    return Err(SolverError::NonFiniteModel { t, mode });
+                }
+                let failure = |f| match f {
+                    ProjectionFailure::InputCost => {
+                        SolverError::InputCostNotPositiveDefinite { t, mode }
+                    }
+                    ProjectionFailure::Constraints => {
+                        SolverError::SingularConstraintJacobian { t, mode }
+                    }
+                };
+                *pinned = 0;
+                if k < projected.len() && projected[k] {
+                    pj_free.project(lq, rho).map_err(failure)?;
+                    *pinned = pin_active_inequalities(lq);
+                    if *pinned > 0 && pj.project(lq, rho).is_ok() {
+                        return Ok(());
+                    }
+                    // Dependent on the equalities already there: do not pin.
+                    lq.state_input_eq.count -= *pinned;
+                    *pinned = 0;
+                    pj.clone_from(pj_free);
+                    return Ok(());
+                }
+                pj.project(lq, rho).map_err(failure)
+            })
+    }
+}
+
+/// Adds `∇²(λᵀf)` to the cost's Hessian where the model provides it and `R` stays positive
+/// definite (else the point keeps Gauss-Newton's curvature).
+fn add_costate_curvature<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    lq: &mut LqPoint<NX, NU>,
+    costate: &SVector<f64, NX>,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+) where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let mut h = CostQuadratic::<NX, NU>::default();
+    if !sys.flow_costate_quadratic(lq.mode, lq.t, x, u, costate, &mut h) {
+        return;
+    }
+    let r = lq.cost.duu + h.duu;
+    if r.cholesky().is_some() {
+        lq.cost.dxx += h.dxx;
+        lq.cost.duu = r;
+        lq.cost.dxu += h.dxu;
+    }
+}
+
+fn lq_is_finite<const NX: usize, const NU: usize>(lq: &LqPoint<NX, NU>) -> bool {
+    let fin = |s: &[f64]| s.iter().all(|v| v.is_finite());
+    lq.cost.value.is_finite()
+        && fin(lq.flow.a.as_slice())
+        && fin(lq.flow.b.as_slice())
+        && fin(lq.cost.dx.as_slice())
+        && fin(lq.cost.du.as_slice())
+        && fin(lq.cost.dxx.as_slice())
+        && fin(lq.cost.duu.as_slice())
+        && fin(lq.cost.dxu.as_slice())
+        && fin(lq.state_input_eq.c.as_slice())
+        && fin(lq.state_input_eq.d.as_slice())
+        && fin(lq.state_input_eq.e.as_slice())
+}
+
+/// Adds the relaxed barrier's second-order expansion (Gauss-Newton in `h`) to the cost.
+fn add_barrier<const NX: usize, const NU: usize>(lq: &mut LqPoint<NX, NU>, mu: f64, delta: f64) {
+    let LqPoint { cost, ineq, .. } = lq;
+    for i in 0..ineq.count {
+        let (b, db, ddb) = relaxed_barrier(ineq.value[i], delta);
+        let hx = SVector::<f64, NX>::from_fn(|j, _| ineq.dx[(i, j)]);
+        let hu = SVector::<f64, NU>::from_fn(|j, _| ineq.du[(i, j)]);
+        cost.value += mu * b;
+        cost.dx += hx * (mu * db);
+        cost.du += hu * (mu * db);
+        cost.dxx += hx * hx.transpose() * (mu * ddb);
+        cost.duu += hu * hu.transpose() * (mu * ddb);
+        cost.dxu += hx * hu.transpose() * (mu * ddb);
+    }
+}
+
+/// `u_ff = ū + αl + lₑ − L x̄`, `K = L` on the nominal grid.
+fn record_policy<const NX: usize, const NU: usize>(
+    policy: &mut Policy<NX, NU>,
+    traj: &Trajectory<NX, NU>,
+    update: &[ControllerUpdate<NX, NU>],
+    alpha: f64,
+) {
+    policy.times.clone_from(&traj.times);
+    policy.feedforward.clear();
+    policy.gains.clear();
+    for (k, up) in update.iter().enumerate() {
+        policy
+            .feedforward
+            .push(traj.inputs[k] + up.l * alpha + up.le - up.gain * traj.states[k]);
+        policy.gains.push(up.gain);
+    }
+}
+
+fn record_value<const NX: usize, const NU: usize>(
+    v: &mut ValueFunction<NX>,
+    traj: &Trajectory<NX, NU>,
+    value: &[RiccatiState<NX>],
+) {
+    v.times.clone_from(&traj.times);
+    v.nominal.clone_from(&traj.states);
+    v.hessian.clear();
+    v.gradient.clear();
+    v.constraint_gradient.clear();
+    v.constant.clear();
+    for r in value {
+        v.hessian.push(r.s_mat);
+        v.gradient.push(r.s);
+        v.constraint_gradient.push(r.se);
+        v.constant.push(r.s0);
+    }
+}
+
+/// Integrates the Riccati-like equations backward over grid points `lo..=hi`, starting from
+/// `end` at `hi` (plus the terminal cost if a mode ends there).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn backward_range<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    traj: &Trajectory<NX, NU>,
+    proj: &[ProjectedLq<NX, NU>],
+    value: &mut [RiccatiState<NX>],
+    integ: &mut Integrator<RiccatiState<NX>>,
+    interp: &mut ProjectedLq<NX, NU>,
+    term: &mut TerminalQuadratic<NX>,
+    lo: usize,
+    hi: usize,
+    end: &RiccatiState<NX>,
+) -> Result<IntegrationStats, SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    use crate::integrate::OdeState;
+    integ.reset();
+    let mut stats = IntegrationStats::default();
+    let add_terminal = |v: &mut RiccatiState<NX>, k: usize, term: &mut TerminalQuadratic<NX>| {
+        sys.terminal_cost_quadratic(traj.modes[k], traj.times[k], &traj.states[k], term);
+        v.s_mat += (term.dxx + term.dxx.transpose()) * 0.5;
+        v.s += term.dx;
+        v.s0 += term.value;
+    };
+    value[hi].copy_from(end);
+    if traj.mode_ends[hi] {
+        add_terminal(&mut value[hi], hi, term);
+    }
+    for k in (lo..hi).rev() {
+        let (head, tail) = value.split_at_mut(k + 1);
+        let y = &mut head[k];
+        y.copy_from(&tail[0]);
+        let (ta, tb) = (traj.times[k], traj.times[k + 1]);
+        if tb - ta > 1e-14 {
+            let (pa, pb) = (&proj[k], &proj[k + 1]);
+            let mut rhs = |t: f64,
+                           y: &RiccatiState<NX>,
+                           dy: &mut RiccatiState<NX>|
+             -> Result<(), IntegratorError> {
+                interp.lerp_from(pa, pb, (t - ta) / (tb - ta));
+                riccati_rhs(interp, y, dy);
+                Ok(())
+            };
+            stats += integ
+                .integrate(&mut rhs, tb, y, ta, |_, _| Ok(()))
+                .map_err(|e| match e {
+                    IntegratorError::NonFiniteState { t } => {
+                        SolverError::NonFiniteValueFunction { t }
+                    }
+                    other => SolverError::Backward(other),
+                })?;
+            y.s_mat = (y.s_mat + y.s_mat.transpose()) * 0.5;
+        } else if traj.mode_ends[k] {
+            add_terminal(y, k, term);
+        }
+        if !y.is_finite() {
+            return Err(SolverError::NonFiniteValueFunction { t: ta });
+        }
+    }
+    Ok(stats)
+}

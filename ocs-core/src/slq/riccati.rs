@@ -1,0 +1,309 @@
+//! The constrained LQ subproblem at a grid point and the Riccati-like equations of
+//! Algorithm 1 (lines 11–26 and 31–32).
+//!
+//! Per point, with `R⁻¹` from a Cholesky factorisation and the `R⁻¹`-weighted pseudo-inverse
+//! `D† = R⁻¹Dᵀ(DR⁻¹Dᵀ)⁻¹` of the state-input constraint Jacobian:
+//!
+//! ```text
+//! C̃ = D†C,  D̃ = D†D,  ẽ = D†e,  Ã = A − BC̃,
+//! Q̃ = Q + C̃ᵀRC̃ − PC̃ − (PC̃)ᵀ + ρFᵀF,   q̃ = 𝐪 − C̃ᵀ𝐫 + ρFᵀh,   R̃ = (I − D̃)ᵀR(I − D̃).
+//! ```
+//!
+//! With `M = Pᵀ + BᵀS` (so `L̃ = R⁻¹M`) and `W = R⁻¹R̃R⁻¹ = (I − D̃)R⁻¹` (symmetric; the
+//! projector `I − D̃` is `R`-orthogonal, so `R̃ = R(I − D̃)`), the equations of lines 23–26 read
+//!
+//! ```text
+//! −Ṡ  = ÃᵀS + SÃ − MᵀWM + Q̃
+//! −ṡ  = Ãᵀ𝐬 − MᵀW(𝐫 + Bᵀ𝐬) + q̃
+//! −ṡₑ = Ãᵀ𝐬ₑ − MᵀWBᵀ𝐬ₑ + C̃ᵀRẽ − Mᵀẽ                       ((C̃ − L̃)ᵀRẽ)
+//! −ṡ₀ = q + ½ρ‖h‖² − ½ mᵀWm + ½ ẽᵀRẽ − ẽᵀm,   m = 𝐫 + Bᵀ(𝐬 + 𝐬ₑ),
+//! ```
+//!
+//! the scalar being the exact constant of the LQ value function (the paper prints only its
+//! leading terms). Its first part, `∫ q + ½ρ‖h‖²`, is the nominal cost-to-go: the solver takes
+//! it from the rollout's own quadrature rather than from the LQ data interpolated linearly
+//! between grid points (which on a 0.05 s grid misjudges it by percents), so the backward pass
+//! integrates only the predicted change `ṡ₀ = ½ mᵀWm − ½ ẽᵀRẽ + ẽᵀm`. The controller of lines 31–32 is `L = −WM − C̃`, `l = −W(𝐫 + Bᵀ𝐬)`,
+//! `lₑ = −WBᵀ𝐬ₑ − ẽ`, applied as `u = ū + αl + lₑ + L(x − x̄)`.
+
+use crate::integrate::{scaled_error_slice, OdeState};
+use crate::problem::LqPoint;
+use nalgebra::{SMatrix, SVector};
+
+/// The projected LQ data of one grid point (see module docs), what the Riccati right-hand
+/// side and the controller update read.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ProjectedLq<const NX: usize, const NU: usize> {
+    /// `Ã`.
+    pub a: SMatrix<f64, NX, NX>,
+    /// `B`.
+    pub b: SMatrix<f64, NX, NU>,
+    /// `Q̃` (symmetric).
+    pub q: SMatrix<f64, NX, NX>,
+    /// `q̃`.
+    pub qv: SVector<f64, NX>,
+    /// `Pᵀ`.
+    pub pt: SMatrix<f64, NU, NX>,
+    /// `𝐫`.
+    pub r: SVector<f64, NU>,
+    /// `W = (I − D̃)R⁻¹` (symmetric).
+    pub w: SMatrix<f64, NU, NU>,
+    /// `C̃`.
+    pub c: SMatrix<f64, NU, NX>,
+    /// `ẽ`.
+    pub e: SVector<f64, NU>,
+    /// `C̃ᵀRẽ`.
+    pub cre: SVector<f64, NX>,
+    /// `ẽᵀRẽ`.
+    pub ere: f64,
+}
+
+impl<const NX: usize, const NU: usize> Default for ProjectedLq<NX, NU> {
+    fn default() -> Self {
+        Self {
+            a: SMatrix::zeros(),
+            b: SMatrix::zeros(),
+            q: SMatrix::zeros(),
+            qv: SVector::zeros(),
+            pt: SMatrix::zeros(),
+            r: SVector::zeros(),
+            w: SMatrix::zeros(),
+            c: SMatrix::zeros(),
+            e: SVector::zeros(),
+            cre: SVector::zeros(),
+            ere: 0.0,
+        }
+    }
+}
+
+/// Why a point's LQ subproblem cannot be projected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProjectionFailure {
+    /// `R` is not positive definite.
+    InputCost,
+    /// `DR⁻¹Dᵀ` is singular (constraints not of full row rank in `u`).
+    Constraints,
+}
+
+/// Relative pivot threshold below which `DR⁻¹Dᵀ` counts as singular.
+const RANK_TOLERANCE: f64 = 1e-10;
+
+impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
+    /// Projects the LQ model of one point (module docs); `rho` is the state-only penalty.
+    pub fn project(&mut self, lq: &LqPoint<NX, NU>, rho: f64) -> Result<(), ProjectionFailure> {
+        let cost = &lq.cost;
+        let r_mat = (cost.duu + cost.duu.transpose()) * 0.5;
+        let chol = r_mat.cholesky().ok_or(ProjectionFailure::InputCost)?;
+        let r_inv = chol.inverse();
+        let a = &lq.flow.a;
+        let b = &lq.flow.b;
+        let p = &cost.dxu;
+        self.b = *b;
+        self.pt = p.transpose();
+        self.r = cost.du;
+        let nc = lq.state_input_eq.count;
+        if nc == 0 {
+            self.a = *a;
+            self.q = cost.dxx;
+            self.qv = cost.dx;
+            self.w = r_inv;
+            self.c.fill(0.0);
+            self.e.fill(0.0);
+            self.cre.fill(0.0);
+            self.ere = 0.0;
+        } else {
+            let eq = &lq.state_input_eq;
+            // Rows ≥ nc of D are zero; pad DR⁻¹Dᵀ with identity there so one fixed-size
+            // factorisation serves every count (the padding leaves D† unchanged).
+            let d_rinv = eq.d * r_inv;
+            let mut drd = d_rinv * eq.d.transpose();
+            for i in nc..NU {
+                drd[(i, i)] = 1.0;
+            }
+            let drd_chol = drd.cholesky().ok_or(ProjectionFailure::Constraints)?;
+            let l = drd_chol.l_dirty();
+            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+            for i in 0..nc {
+                lo = lo.min(l[(i, i)].abs());
+                hi = hi.max(l[(i, i)].abs());
+            }
+            // Also catches NaN pivots.
+            if lo.is_nan() || lo * lo <= RANK_TOLERANCE * hi * hi {
+                return Err(ProjectionFailure::Constraints);
+            }
+            let drd_inv = drd_chol.inverse();
+            let d_dag = d_rinv.transpose() * drd_inv;
+            self.c = d_dag * eq.c;
+            self.e = d_dag * eq.e;
+            self.w = r_inv - d_dag * d_rinv;
+            self.w = (self.w + self.w.transpose()) * 0.5;
+            self.a = a - b * self.c;
+            let pc = p * self.c;
+            let rc = r_mat * self.c;
+            self.q = cost.dxx + self.c.tr_mul(&rc) - pc - pc.transpose();
+            self.qv = cost.dx - self.c.tr_mul(&cost.du);
+            let re = r_mat * self.e;
+            self.cre = self.c.tr_mul(&re);
+            self.ere = self.e.dot(&re);
+        }
+        let st = &lq.state_eq;
+        if st.count > 0 {
+            self.q += st.f.tr_mul(&st.f) * rho;
+            self.qv += st.f.tr_mul(&st.h) * rho;
+        }
+        self.q = (self.q + self.q.transpose()) * 0.5;
+        Ok(())
+    }
+
+    /// `self ← (1 − w) a + w b` for every field the Riccati right-hand side reads (`C̃` is only
+    /// needed at grid points, by the controller update, and is not interpolated).
+    #[inline]
+    pub fn lerp_from(&mut self, a: &Self, b: &Self, w: f64) {
+        let v = 1.0 - w;
+        self.a = a.a * v + b.a * w;
+        self.b = a.b * v + b.b * w;
+        self.q = a.q * v + b.q * w;
+        self.qv = a.qv * v + b.qv * w;
+        self.pt = a.pt * v + b.pt * w;
+        self.r = a.r * v + b.r * w;
+        self.w = a.w * v + b.w * w;
+        self.e = a.e * v + b.e * w;
+        self.cre = a.cre * v + b.cre * w;
+        self.ere = a.ere * v + b.ere * w;
+    }
+}
+
+/// The state of the Riccati-like equations: the value function's coefficients at one time.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RiccatiState<const NX: usize> {
+    /// `S`.
+    pub s_mat: SMatrix<f64, NX, NX>,
+    /// `𝐬`.
+    pub s: SVector<f64, NX>,
+    /// `𝐬ₑ`.
+    pub se: SVector<f64, NX>,
+    /// `s₀`.
+    pub s0: f64,
+}
+
+impl<const NX: usize> Default for RiccatiState<NX> {
+    fn default() -> Self {
+        Self {
+            s_mat: SMatrix::zeros(),
+            s: SVector::zeros(),
+            se: SVector::zeros(),
+            s0: 0.0,
+        }
+    }
+}
+
+impl<const NX: usize> OdeState for RiccatiState<NX> {
+    #[inline]
+    fn set_zero(&mut self) {
+        self.s_mat.fill(0.0);
+        self.s.fill(0.0);
+        self.se.fill(0.0);
+        self.s0 = 0.0;
+    }
+    #[inline]
+    fn copy_from(&mut self, o: &Self) {
+        self.s_mat = o.s_mat;
+        self.s = o.s;
+        self.se = o.se;
+        self.s0 = o.s0;
+    }
+    #[inline]
+    fn axpy(&mut self, a: f64, x: &Self) {
+        for (d, v) in self.s_mat.iter_mut().zip(x.s_mat.iter()) {
+            *d += a * v;
+        }
+        self.s.axpy(a, &x.s, 1.0);
+        self.se.axpy(a, &x.se, 1.0);
+        self.s0 += a * x.s0;
+    }
+    #[inline]
+    fn scaled_error(&self, y0: &Self, y1: &Self, atol: f64, rtol: f64) -> (f64, usize) {
+        let sum = scaled_error_slice(
+            self.s_mat.as_slice(),
+            y0.s_mat.as_slice(),
+            y1.s_mat.as_slice(),
+            atol,
+            rtol,
+        ) + scaled_error_slice(
+            self.s.as_slice(),
+            y0.s.as_slice(),
+            y1.s.as_slice(),
+            atol,
+            rtol,
+        ) + scaled_error_slice(
+            self.se.as_slice(),
+            y0.se.as_slice(),
+            y1.se.as_slice(),
+            atol,
+            rtol,
+        ) + scaled_error_slice(&[self.s0], &[y0.s0], &[y1.s0], atol, rtol);
+        (sum, NX * NX + 2 * NX + 1)
+    }
+    #[inline]
+    fn is_finite(&self) -> bool {
+        self.s_mat.iter().all(|v| v.is_finite())
+            && self.s.iter().all(|v| v.is_finite())
+            && self.se.iter().all(|v| v.is_finite())
+            && self.s0.is_finite()
+    }
+}
+
+/// Time derivative of the value function coefficients (module docs), for integration
+/// backward in time.
+#[inline]
+pub fn riccati_rhs<const NX: usize, const NU: usize>(
+    p: &ProjectedLq<NX, NU>,
+    y: &RiccatiState<NX>,
+    dy: &mut RiccatiState<NX>,
+) {
+    let m_mat = p.pt + p.b.tr_mul(&y.s_mat);
+    let wm = p.w * m_mat;
+    let at_s = p.a.tr_mul(&y.s_mat);
+    dy.s_mat = m_mat.tr_mul(&wm) - at_s - at_s.transpose() - p.q;
+    let m = p.r + p.b.tr_mul(&y.s);
+    let me = p.b.tr_mul(&y.se);
+    dy.s = wm.tr_mul(&m) - p.a.tr_mul(&y.s) - p.qv;
+    dy.se = wm.tr_mul(&me) + m_mat.tr_mul(&p.e) - p.a.tr_mul(&y.se) - p.cre;
+    let mt = m + me;
+    // Without the nominal cost-to-go, which the solver adds from the rollout (module docs).
+    dy.s0 = 0.5 * mt.dot(&(p.w * mt)) - 0.5 * p.ere + p.e.dot(&mt);
+}
+
+/// Controller update at one point: feedback `L`, feedforward increment `l` and constraint
+/// correction `lₑ` (module docs).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControllerUpdate<const NX: usize, const NU: usize> {
+    /// `L`.
+    pub gain: SMatrix<f64, NU, NX>,
+    /// `l` (scaled by the step α).
+    pub l: SVector<f64, NU>,
+    /// `lₑ` (not scaled).
+    pub le: SVector<f64, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Default for ControllerUpdate<NX, NU> {
+    fn default() -> Self {
+        Self {
+            gain: SMatrix::zeros(),
+            l: SVector::zeros(),
+            le: SVector::zeros(),
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> ControllerUpdate<NX, NU> {
+    /// Lines 31–32 of Algorithm 1 from the projected data and value function of one point.
+    #[inline]
+    pub fn compute(&mut self, p: &ProjectedLq<NX, NU>, v: &RiccatiState<NX>) {
+        // (WM)ᵀ = MᵀW since W is symmetric; W M is the same product the Riccati takes.
+        let m_mat = p.pt + p.b.tr_mul(&v.s_mat);
+        self.gain = -(p.w * m_mat) - p.c;
+        self.l = -(p.w * (p.r + p.b.tr_mul(&v.s)));
+        self.le = -(p.w * p.b.tr_mul(&v.se)) - p.e;
+    }
+}

@@ -1,0 +1,374 @@
+//! The forward pass: integrating the system under a control law, interval by interval, with
+//! the inequality projection of the paper and the cost and constraint quadratures.
+
+use super::{InequalityMethod, SlqSettings, SolverError};
+use crate::integrate::{scaled_error_slice, IntegrationStats, Integrator, OdeState};
+use crate::problem::{InequalityLq, Mode, ModeSchedule, ModelError, SwitchedSystem};
+use crate::slq::riccati::ControllerUpdate;
+use crate::trajectory::{locate, Policy, Trajectory};
+use nalgebra::{DVector, SVector};
+
+/// State and running quadratures of a rollout.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Augmented<const NX: usize> {
+    pub x: SVector<f64, NX>,
+    /// `∫ L dt`.
+    pub cost: f64,
+    /// `∫ μ B(h) dt` (relaxed barrier only).
+    pub barrier: f64,
+    /// `∫ ‖g₁‖² dt`.
+    pub ise1: f64,
+    /// `∫ ‖g₂‖² dt`.
+    pub ise2: f64,
+}
+
+impl<const NX: usize> Default for Augmented<NX> {
+    fn default() -> Self {
+        Self {
+            x: SVector::zeros(),
+            cost: 0.0,
+            barrier: 0.0,
+            ise1: 0.0,
+            ise2: 0.0,
+        }
+    }
+}
+
+impl<const NX: usize> OdeState for Augmented<NX> {
+    fn set_zero(&mut self) {
+        *self = Self::default();
+    }
+    fn copy_from(&mut self, o: &Self) {
+        *self = o.clone();
+    }
+    fn axpy(&mut self, a: f64, o: &Self) {
+        self.x.axpy(a, &o.x, 1.0);
+        self.cost += a * o.cost;
+        self.barrier += a * o.barrier;
+        self.ise1 += a * o.ise1;
+        self.ise2 += a * o.ise2;
+    }
+    /// Only the state steers the step size: the quadratures follow the same steps at 5th
+    /// order and must not shrink them (a cost can be large where the state is smooth).
+    fn scaled_error(&self, y0: &Self, y1: &Self, atol: f64, rtol: f64) -> (f64, usize) {
+        (
+            scaled_error_slice(
+                self.x.as_slice(),
+                y0.x.as_slice(),
+                y1.x.as_slice(),
+                atol,
+                rtol,
+            ),
+            NX,
+        )
+    }
+    fn is_finite(&self) -> bool {
+        self.x.iter().all(|v| v.is_finite()) && self.cost.is_finite() && self.barrier.is_finite()
+    }
+}
+
+/// A control law a rollout follows.
+pub(crate) enum Control<'a, const NX: usize, const NU: usize> {
+    /// `u = 0`.
+    Zero,
+    /// A stored policy.
+    Policy(&'a Policy<NX, NU>),
+    /// The SLQ step `u = ū + αl + lₑ + L(x − x̄)` on the nominal grid.
+    Step {
+        nominal: &'a Trajectory<NX, NU>,
+        update: &'a [ControllerUpdate<NX, NU>],
+        alpha: f64,
+    },
+}
+
+impl<const NX: usize, const NU: usize> Control<'_, NX, NU> {
+    #[inline]
+    pub fn input(&self, t: f64, x: &SVector<f64, NX>, left: bool) -> SVector<f64, NU> {
+        match self {
+            Control::Zero => SVector::zeros(),
+            Control::Policy(p) => p.input(t, x, left),
+            Control::Step {
+                nominal,
+                update,
+                alpha,
+            } => {
+                let (i, w) = locate(&nominal.times, t, left);
+                let j = (i + 1).min(nominal.len() - 1);
+                let v = 1.0 - w;
+                let (a, b) = (&update[i], &update[j]);
+                let du = (a.l * v + b.l * w) * *alpha + a.le * v + b.le * w;
+                let xbar = nominal.states[i] * v + nominal.states[j] * w;
+                let ubar = nominal.inputs[i] * v + nominal.inputs[j] * w;
+                let gain = a.gain * v + b.gain * w;
+                ubar + du + gain * (x - xbar)
+            }
+        }
+    }
+}
+
+/// What a rollout produced besides its trajectory.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct RolloutSummary {
+    /// Cost: running cost integral plus terminal costs.
+    pub cost: f64,
+    /// Barrier integral (relaxed barrier method).
+    pub barrier: f64,
+    /// ISE of the state-input equalities.
+    pub ise1: f64,
+    /// ISE of the state-only equalities.
+    pub ise2: f64,
+    /// Integration counts.
+    pub stats: IntegrationStats,
+    /// Wall time [s].
+    pub seconds: f64,
+}
+
+impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
+    /// Nominal merit-to-go from grid point `k` without terminal costs:
+    /// `∫_{t_k}^{t_f} (L + μB + ½ρ‖g₂‖²) dt`.
+    pub fn running_to_go(&self, k: usize, rho: f64) -> f64 {
+        let n = self.cum_running.len() - 1;
+        (self.cum_running[n] - self.cum_running[k])
+            + 0.5 * rho * (self.cum_ise2[n] - self.cum_ise2[k])
+    }
+}
+
+impl RolloutSummary {
+    /// `cost + barrier + ½ρ ISE(g₂) + w ISE(g₁)`.
+    pub fn merit(&self, rho: f64, w: f64) -> f64 {
+        self.cost + self.barrier + 0.5 * rho * self.ise2 + w * self.ise1
+    }
+}
+
+/// Buffers of one rollout, allocated once.
+pub(crate) struct Rollout<const NX: usize, const NU: usize> {
+    pub traj: Trajectory<NX, NU>,
+    /// Running cost and barrier integrated from `t0` to each grid point (no terminal costs).
+    pub cum_running: Vec<f64>,
+    /// `∫ ‖g₂‖²` from `t0` to each grid point.
+    pub cum_ise2: Vec<f64>,
+    /// Whether the input at each grid point was projected onto the inequalities.
+    pub projected: Vec<bool>,
+    pub summary: RolloutSummary,
+    integ: Integrator<Augmented<NX>>,
+    h: DVector<f64>,
+    lin: InequalityLq,
+}
+
+impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
+    pub fn new(settings: &SlqSettings, inequality_capacity: usize) -> Self {
+        Self {
+            traj: Trajectory::default(),
+            cum_running: Vec::new(),
+            cum_ise2: Vec::new(),
+            projected: Vec::new(),
+            summary: RolloutSummary::default(),
+            integ: Integrator::new(settings.forward.clone(), &Augmented::default()),
+            h: DVector::zeros(inequality_capacity),
+            lin: InequalityLq::new(inequality_capacity, NX, NU),
+        }
+    }
+}
+
+/// Projects `u` onto the linearised violated inequalities (the paper's method II-C).
+/// Returns whether it changed `u`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn project_input<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    mode: Mode,
+    t: f64,
+    x: &SVector<f64, NX>,
+    u: &mut SVector<f64, NU>,
+    passes: usize,
+    h: &mut DVector<f64>,
+    lin: &mut InequalityLq,
+) -> Result<bool, ModelError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let mut changed = false;
+    for _ in 0..passes {
+        let n = sys.inequality(mode, t, x, u, h)?;
+        if h.iter().take(n).all(|&v| v >= 0.0) {
+            break;
+        }
+        sys.inequality_linear(mode, t, x, u, lin)?;
+        for i in 0..lin.count {
+            let hi = lin.value[i];
+            if hi < 0.0 {
+                let mut n2 = 0.0;
+                for j in 0..NU {
+                    n2 += lin.du[(i, j)] * lin.du[(i, j)];
+                }
+                if n2 > 1e-14 {
+                    for j in 0..NU {
+                        u[j] -= hi / n2 * lin.du[(i, j)];
+                    }
+                    changed = true;
+                }
+            }
+        }
+    }
+    Ok(changed)
+}
+
+/// The relaxed barrier `B(h)` and its first two derivatives (see [`InequalityMethod`]).
+#[inline]
+pub(crate) fn relaxed_barrier(h: f64, delta: f64) -> (f64, f64, f64) {
+    if h > delta {
+        (-h.ln(), -1.0 / h, 1.0 / (h * h))
+    } else {
+        let z = (h - 2.0 * delta) / delta;
+        (
+            0.5 * (z * z - 1.0) - delta.ln(),
+            (h - 2.0 * delta) / (delta * delta),
+            1.0 / (delta * delta),
+        )
+    }
+}
+
+/// Everything a rollout needs to know about the horizon.
+pub(crate) struct Horizon<'a> {
+    pub schedule: &'a ModeSchedule,
+    pub t0: f64,
+    pub tf: f64,
+    /// Times inside `(t0, tf)` where the integration stops, and whether each is a switch.
+    pub breaks: &'a [(f64, bool)],
+}
+
+/// Integrates the system from `(t0, x0)` to `tf` under `control` into `ro`.
+pub(crate) fn rollout<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    horizon: &Horizon<'_>,
+    x0: &SVector<f64, NX>,
+    control: &Control<'_, NX, NU>,
+    settings: &SlqSettings,
+    ro: &mut Rollout<NX, NU>,
+) -> Result<(), SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let start = std::time::Instant::now();
+    let Rollout {
+        traj,
+        cum_running,
+        cum_ise2,
+        projected,
+        summary,
+        integ,
+        h,
+        lin,
+    } = ro;
+    projected.clear();
+    integ.reset();
+    traj.clear();
+    cum_running.clear();
+    cum_ise2.clear();
+    *summary = RolloutSummary::default();
+    let passes = match settings.inequality {
+        InequalityMethod::Projection { max_passes } => max_passes,
+        InequalityMethod::RelaxedBarrier { .. } => 0,
+    };
+    let barrier = match settings.inequality {
+        InequalityMethod::RelaxedBarrier { mu, delta } => Some((mu, delta)),
+        InequalityMethod::Projection { .. } => None,
+    };
+    let mut y = Augmented {
+        x: *x0,
+        ..Default::default()
+    };
+    let mut g1 = SVector::<f64, NU>::zeros();
+    let mut g2 = SVector::<f64, NX>::zeros();
+    let mut terminal = 0.0;
+    let n_segments = horizon.breaks.len() + 1;
+    for seg in 0..n_segments {
+        let a = if seg == 0 {
+            horizon.t0
+        } else {
+            horizon.breaks[seg - 1].0
+        };
+        let (b, switch_at_end) = if seg + 1 == n_segments {
+            (horizon.tf, true)
+        } else {
+            horizon.breaks[seg]
+        };
+        let mode = horizon.schedule.mode_at(a);
+        let first = traj.len();
+        traj.push(a, y.x, SVector::zeros(), mode, false);
+        cum_running.push(y.cost + y.barrier);
+        cum_ise2.push(y.ise2);
+        let mut rhs =
+            |t: f64, y: &Augmented<NX>, dy: &mut Augmented<NX>| -> Result<(), SolverError> {
+                let mut u = control.input(t, &y.x, t >= b);
+                if passes > 0 {
+                    project_input(sys, mode, t, &y.x, &mut u, passes, h, lin)?;
+                }
+                dy.x = sys.flow(mode, t, &y.x, &u);
+                dy.cost = sys.running_cost(mode, t, &y.x, &u);
+                let n1 = sys.state_input_equality(mode, t, &y.x, &u, &mut g1)?;
+                dy.ise1 = g1.rows(0, n1).norm_squared();
+                let n2 = sys.state_equality(mode, t, &y.x, &mut g2)?;
+                dy.ise2 = g2.rows(0, n2).norm_squared();
+                dy.barrier = 0.0;
+                if let Some((mu, delta)) = barrier {
+                    let n = sys.inequality(mode, t, &y.x, &u, h)?;
+                    for i in 0..n {
+                        dy.barrier += mu * relaxed_barrier(h[i], delta).0;
+                    }
+                }
+                Ok(())
+            };
+        let stats = integ.integrate(&mut rhs, a, &mut y, b, |t, y| {
+            traj.push(t, y.x, SVector::zeros(), mode, false);
+            cum_running.push(y.cost + y.barrier);
+            cum_ise2.push(y.ise2);
+            Ok(())
+        })?;
+        summary.stats += stats;
+        let last = traj.len() - 1;
+        traj.mode_ends[last] = switch_at_end;
+        // Inputs at the recorded points, the right side at the start, the left limit at the end.
+        for k in first..traj.len() {
+            let t = traj.times[k];
+            let x = traj.states[k];
+            let mut u = control.input(t, &x, k == last);
+            let changed = passes > 0 && project_input(sys, mode, t, &x, &mut u, passes, h, lin)?;
+            traj.inputs[k] = u;
+            projected.push(changed);
+        }
+        if switch_at_end {
+            terminal += sys.terminal_cost(mode, b, &y.x);
+        }
+    }
+    *summary = RolloutSummary {
+        cost: y.cost + terminal,
+        barrier: y.barrier,
+        ise1: y.ise1,
+        ise2: y.ise2,
+        stats: summary.stats,
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::relaxed_barrier;
+
+    #[test]
+    fn relaxed_barrier_is_c2_at_the_threshold() {
+        let d = 0.01;
+        let (a, da, dda) = relaxed_barrier(d * (1.0 + 1e-12), d);
+        let (b, db, ddb) = relaxed_barrier(d, d);
+        assert!((a - b).abs() < 1e-9 && (da - db).abs() < 1e-6 && (dda - ddb).abs() / dda < 1e-9);
+        // Derivatives against finite differences on both branches.
+        for h in [-0.05, 0.003, 0.5] {
+            let e = 1e-7;
+            let (_, d1, d2) = relaxed_barrier(h, d);
+            let fd1 = (relaxed_barrier(h + e, d).0 - relaxed_barrier(h - e, d).0) / (2.0 * e);
+            let fd2 = (relaxed_barrier(h + e, d).1 - relaxed_barrier(h - e, d).1) / (2.0 * e);
+            assert!((d1 - fd1).abs() < 1e-5 * d1.abs().max(1.0), "h={h}");
+            assert!((d2 - fd2).abs() < 1e-4 * d2.abs().max(1.0), "h={h}");
+        }
+    }
+}

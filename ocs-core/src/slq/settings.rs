@@ -1,0 +1,296 @@
+//! Solver settings: a plain struct with documented defaults, loadable from TOML.
+
+use crate::integrate::IntegratorSettings;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// How inequality constraints `h(x, u) ≥ 0` are handled.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "method")]
+pub enum InequalityMethod {
+    /// The paper's method (after Tassa et al.): whenever the input of a rollout violates a
+    /// constraint, it is projected onto the plane of the linearised constraint,
+    /// `u ← u − h_i / ‖∂h_i/∂u‖² · ∂h_i/∂uᵀ` for every violated row (repeated until feasible
+    /// or `max_passes`). Feasible, not necessarily optimal.
+    Projection {
+        /// Projection passes per evaluation. Default 5.
+        max_passes: usize,
+    },
+    /// A relaxed log-barrier `μ B(h)` added to the running cost, with
+    /// `B(h) = −ln h` for `h > δ` and the quadratic `½[((h − 2δ)/δ)² − 1] − ln δ` below δ
+    /// (smooth, defined for violated constraints). Optimal for the barrier problem; a
+    /// constraint can be violated by at most about `δ` at the solution.
+    RelaxedBarrier {
+        /// Barrier weight μ. Default 0.01.
+        mu: f64,
+        /// Relaxation threshold δ. Default 1e-3.
+        delta: f64,
+    },
+}
+
+impl Default for InequalityMethod {
+    fn default() -> Self {
+        InequalityMethod::Projection { max_passes: 5 }
+    }
+}
+
+/// Which curvature the LQ approximation uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HessianApproximation {
+    /// The cost's own Hessian (SLQ as in the paper: Gauss-Newton in the dynamics).
+    #[default]
+    GaussNewton,
+    /// The Hamiltonian's Hessian `∇²(L + λᵀf)` with the costate `λ = ∂V/∂x` of the previous
+    /// iteration (DDP-like): faster convergence on strongly nonlinear problems at the price of
+    /// second derivatives of the flow map. Points where it would make `R` indefinite, and
+    /// iterations whose backward pass it would make diverge, fall back to Gauss-Newton.
+    Hamiltonian,
+}
+
+/// Line-search settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LineSearchSettings {
+    /// Largest step α tried. Default 1.
+    pub max_step: f64,
+    /// Smallest step α tried; steps halve down to it. Default 1/1024.
+    pub min_step: f64,
+    /// Armijo constant `c`: a step α is accepted when
+    /// `merit(α) ≤ merit(0) − c · α · max(0, merit(0) − V̂)` with `V̂` the cost the value
+    /// function predicts. Default 1e-4.
+    pub armijo: f64,
+    /// Candidates rolled out at once (in parallel); 0 = the number of threads. Larger batches
+    /// waste work when the first step is taken, smaller ones wait when it is not. Default 0.
+    pub batch: usize,
+}
+
+impl Default for LineSearchSettings {
+    fn default() -> Self {
+        Self {
+            max_step: 1.0,
+            min_step: 1.0 / 1024.0,
+            armijo: 1e-4,
+            batch: 0,
+        }
+    }
+}
+
+/// Settings of the SLQ solver.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SlqSettings {
+    /// Most iterations. Default 50.
+    pub max_iterations: usize,
+    /// Converged when the relative cost change `|ΔJ| / max(|J|, 1)` falls below this and the
+    /// constraints meet `constraint_tolerance`. Default 1e-6.
+    pub cost_tolerance: f64,
+    /// Converged only when the integrated squared violation (ISE) of the state-input equalities
+    /// is below this. Default 1e-6.
+    pub constraint_tolerance: f64,
+    /// Weight of the state-input constraint ISE in the line-search merit
+    /// `merit = cost + penalties + w · ISE(g₁)`. Default 100.
+    pub constraint_merit_weight: f64,
+    /// Initial penalty ρ of the state-only constraints (cost `½ρ‖g₂‖²`). Default 10.
+    pub state_penalty: f64,
+    /// Factor ρ grows by after each iteration. Default 2 (1 = constant).
+    pub state_penalty_growth: f64,
+    /// Upper bound of ρ. Default 1e6.
+    pub state_penalty_max: f64,
+    /// Inequality handling. Default the paper's projection.
+    pub inequality: InequalityMethod,
+    /// Curvature of the LQ model. Default Gauss-Newton (the paper's SLQ).
+    pub hessian: HessianApproximation,
+    /// Forward pass integrator: its accepted steps form the time grid. Default Dormand-Prince
+    /// 5(4), atol 1e-7, rtol 1e-5, step ≤ 0.01 s.
+    pub forward: IntegratorSettings,
+    /// Backward pass (Riccati) integrator. Default Dormand-Prince 5(4), atol 1e-7, rtol 1e-5.
+    pub backward: IntegratorSettings,
+    /// Line search.
+    pub line_search: LineSearchSettings,
+    /// Threads of the solver's pool (LQ approximation, line search); 0 = all cores. Default 0.
+    pub threads: usize,
+}
+
+impl Default for SlqSettings {
+    fn default() -> Self {
+        Self {
+            max_iterations: 50,
+            cost_tolerance: 1e-6,
+            constraint_tolerance: 1e-6,
+            constraint_merit_weight: 100.0,
+            state_penalty: 10.0,
+            state_penalty_growth: 2.0,
+            state_penalty_max: 1e6,
+            inequality: InequalityMethod::default(),
+            hessian: HessianApproximation::default(),
+            forward: IntegratorSettings::default(),
+            backward: IntegratorSettings {
+                max_step: 1.0,
+                ..IntegratorSettings::default()
+            },
+            line_search: LineSearchSettings::default(),
+            threads: 0,
+        }
+    }
+}
+
+/// An invalid setting, by field.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SettingsError {
+    /// The field's value is out of range.
+    #[error("setting `{field}` {reason}")]
+    Invalid {
+        /// Dotted field name, e.g. `forward.abs_tol`.
+        field: String,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// The TOML text does not parse into settings.
+    #[error("settings file: {0}")]
+    Toml(String),
+}
+
+fn invalid(field: &str, reason: &'static str) -> SettingsError {
+    SettingsError::Invalid {
+        field: field.to_string(),
+        reason,
+    }
+}
+
+impl SlqSettings {
+    /// Parses settings from TOML; absent fields keep their defaults. Validates the result.
+    pub fn from_toml(text: &str) -> Result<Self, SettingsError> {
+        let s: Self = toml::from_str(text).map_err(|e| SettingsError::Toml(e.to_string()))?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Checks every field; the error names the first invalid one.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        if self.max_iterations == 0 {
+            return Err(invalid("max_iterations", "must be ≥ 1"));
+        }
+        if !pos(self.cost_tolerance) {
+            return Err(invalid("cost_tolerance", "must be finite and > 0"));
+        }
+        if !pos(self.constraint_tolerance) {
+            return Err(invalid("constraint_tolerance", "must be finite and > 0"));
+        }
+        if !(self.constraint_merit_weight.is_finite() && self.constraint_merit_weight >= 0.0) {
+            return Err(invalid("constraint_merit_weight", "must be finite and ≥ 0"));
+        }
+        if !pos(self.state_penalty) {
+            return Err(invalid("state_penalty", "must be finite and > 0"));
+        }
+        if !(self.state_penalty_growth.is_finite() && self.state_penalty_growth >= 1.0) {
+            return Err(invalid("state_penalty_growth", "must be finite and ≥ 1"));
+        }
+        if !(self.state_penalty_max.is_finite() && self.state_penalty_max >= self.state_penalty) {
+            return Err(invalid(
+                "state_penalty_max",
+                "must be finite and ≥ state_penalty",
+            ));
+        }
+        match self.inequality {
+            InequalityMethod::Projection { max_passes: 0 } => {
+                return Err(invalid("inequality.max_passes", "must be ≥ 1"))
+            }
+            InequalityMethod::RelaxedBarrier { mu, .. } if !pos(mu) => {
+                return Err(invalid("inequality.mu", "must be finite and > 0"))
+            }
+            InequalityMethod::RelaxedBarrier { delta, .. } if !pos(delta) => {
+                return Err(invalid("inequality.delta", "must be finite and > 0"))
+            }
+            _ => {}
+        }
+        for (name, s) in [("forward", &self.forward), ("backward", &self.backward)] {
+            if let Some((field, reason)) = s.invalid_field() {
+                return Err(invalid(&format!("{name}.{field}"), reason));
+            }
+        }
+        let ls = &self.line_search;
+        if !(pos(ls.max_step) && ls.max_step <= 1.0) {
+            return Err(invalid("line_search.max_step", "must be in (0, 1]"));
+        }
+        if !(pos(ls.min_step) && ls.min_step <= ls.max_step) {
+            return Err(invalid("line_search.min_step", "must be in (0, max_step]"));
+        }
+        if !(ls.armijo.is_finite() && (0.0..1.0).contains(&ls.armijo)) {
+            return Err(invalid("line_search.armijo", "must be in [0, 1)"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_round_trip_through_toml() {
+        let s = SlqSettings::default();
+        s.validate().unwrap();
+        let text = toml::to_string(&s).unwrap();
+        assert_eq!(SlqSettings::from_toml(&text).unwrap(), s);
+    }
+
+    #[test]
+    fn toml_names_only_what_it_changes() {
+        let s = SlqSettings::from_toml(
+            "max_iterations = 7\n[forward]\nabs_tol = 1e-9\n[inequality]\nmethod = \"relaxed_barrier\"\nmu = 0.1\ndelta = 0.01\n",
+        )
+        .unwrap();
+        assert_eq!(s.max_iterations, 7);
+        assert_eq!(s.forward.abs_tol, 1e-9);
+        assert_eq!(s.forward.rel_tol, IntegratorSettings::default().rel_tol);
+        assert_eq!(
+            s.inequality,
+            InequalityMethod::RelaxedBarrier {
+                mu: 0.1,
+                delta: 0.01
+            }
+        );
+    }
+
+    #[test]
+    fn invalid_values_name_their_field() {
+        let field = |s: SlqSettings| match s.validate() {
+            Err(SettingsError::Invalid { field, .. }) => field,
+            other => panic!("expected an invalid field, got {other:?}"),
+        };
+        assert_eq!(
+            field(SlqSettings {
+                max_iterations: 0,
+                ..Default::default()
+            }),
+            "max_iterations"
+        );
+        let mut s = SlqSettings::default();
+        s.forward.abs_tol = -1.0;
+        assert_eq!(field(s), "forward.abs_tol");
+        let mut s = SlqSettings::default();
+        s.backward.min_step = 10.0;
+        assert_eq!(field(s), "backward.min_step");
+        let mut s = SlqSettings::default();
+        s.line_search.min_step = 2.0;
+        assert_eq!(field(s), "line_search.min_step");
+        let s = SlqSettings {
+            inequality: InequalityMethod::RelaxedBarrier {
+                mu: 0.0,
+                delta: 1.0,
+            },
+            ..Default::default()
+        };
+        assert_eq!(field(s), "inequality.mu");
+        assert!(matches!(
+            SlqSettings::from_toml("max_iterations = \"x\""),
+            Err(SettingsError::Toml(_))
+        ));
+        assert!(matches!(
+            SlqSettings::from_toml("no_such_field = 1"),
+            Err(SettingsError::Toml(_))
+        ));
+    }
+}

@@ -1,0 +1,118 @@
+//! SLQ on linear-quadratic problems against independent solutions.
+
+use ocs::nalgebra::{SMatrix, SVector};
+use ocs::{Mode, ModeSchedule, Problem, Scalar, Slq, SlqSettings};
+
+type M3 = SMatrix<f64, 3, 3>;
+
+/// ẋ = Ax + Bu, L = ½(xᵀQx + uᵀRu), Φ = ½xᵀQ_f x.
+struct Lti {
+    a: M3,
+    b: SMatrix<f64, 3, 2>,
+    q: M3,
+    r: SMatrix<f64, 2, 2>,
+    qf: M3,
+}
+
+fn lift<S: Scalar, const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> SMatrix<S, R, C> {
+    m.map(S::from)
+}
+
+#[ocs::system(states = 3, inputs = 2)]
+impl Lti {
+    #[flow]
+    fn flow<S: Scalar>(
+        &self,
+        _m: Mode,
+        _t: f64,
+        x: &SVector<S, 3>,
+        u: &SVector<S, 2>,
+    ) -> SVector<S, 3> {
+        lift::<S, 3, 3>(&self.a) * x + lift::<S, 3, 2>(&self.b) * u
+    }
+    #[running_cost]
+    fn cost<S: Scalar>(&self, _m: Mode, _t: f64, x: &SVector<S, 3>, u: &SVector<S, 2>) -> S {
+        (x.dot(&(lift::<S, 3, 3>(&self.q) * x)) + u.dot(&(lift::<S, 2, 2>(&self.r) * u))) * 0.5
+    }
+    #[terminal_cost]
+    fn terminal<S: Scalar>(&self, _m: Mode, _t: f64, x: &SVector<S, 3>) -> S {
+        x.dot(&(lift::<S, 3, 3>(&self.qf) * x)) * 0.5
+    }
+}
+
+fn lti() -> Lti {
+    Lti {
+        a: M3::new(0.0, 1.0, 0.0, 0.0, 0.0, 1.0, -1.0, -0.5, 0.2),
+        b: SMatrix::<f64, 3, 2>::new(0.0, 0.0, 1.0, 0.0, 0.0, 1.0),
+        q: M3::from_diagonal(&SVector::from([1.0, 0.1, 0.5])),
+        r: SMatrix::<f64, 2, 2>::new(0.2, 0.05, 0.05, 0.3),
+        qf: M3::from_diagonal(&SVector::from([5.0, 2.0, 1.0])),
+    }
+}
+
+/// S(t0) of the finite-horizon LQR from the matrix exponential of the Hamiltonian:
+/// [X; Y](t) = exp(H (t − T)) [I; Q_f], S = Y X⁻¹.
+fn riccati_by_hamiltonian(sys: &Lti, horizon: f64) -> M3 {
+    let mut h = SMatrix::<f64, 6, 6>::zeros();
+    let brb = sys.b * sys.r.try_inverse().unwrap() * sys.b.transpose();
+    h.fixed_view_mut::<3, 3>(0, 0).copy_from(&sys.a);
+    h.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-brb));
+    h.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-sys.q));
+    h.fixed_view_mut::<3, 3>(3, 3)
+        .copy_from(&(-sys.a.transpose()));
+    let e = (h * (-horizon)).exp();
+    let mut end = SMatrix::<f64, 6, 3>::zeros();
+    end.fixed_view_mut::<3, 3>(0, 0).copy_from(&M3::identity());
+    end.fixed_view_mut::<3, 3>(3, 0).copy_from(&sys.qf);
+    let xy = e * end;
+    let x = xy.fixed_view::<3, 3>(0, 0).into_owned();
+    let y = xy.fixed_view::<3, 3>(3, 0).into_owned();
+    y * x.try_inverse().unwrap()
+}
+
+fn tight() -> SlqSettings {
+    let mut s = SlqSettings::default();
+    s.forward.abs_tol = 1e-10;
+    s.forward.rel_tol = 1e-10;
+    s.backward.abs_tol = 1e-10;
+    s.backward.rel_tol = 1e-10;
+    s.forward.max_step = 0.02;
+    s
+}
+
+#[test]
+fn lqr_is_solved_in_one_iteration_and_matches_the_hamiltonian_solution() {
+    let horizon = 3.0;
+    let x0 = SVector::from([1.0, -0.5, 0.3]);
+    let reference = riccati_by_hamiltonian(&lti(), horizon);
+    let problem = Problem::new(lti(), ModeSchedule::single(), horizon).unwrap();
+    let mut solver = Slq::new(tight()).unwrap();
+    let sol = solver.solve(&problem, 0.0, &x0, None).unwrap();
+    for it in &sol.iterations {
+        println!(
+            "{:3} cost {:.10} alpha {:.4} pred {:.10} n {}",
+            it.iteration, it.cost, it.alpha, it.predicted_cost, it.grid_points
+        );
+    }
+    let s0 = sol.value.hessian[0];
+    let rel = (s0 - reference).abs().max() / reference.abs().max();
+    println!("S(0) {s0}\nreference {reference}");
+    assert!(rel < 1e-6, "S(0) relative error {rel:e}");
+    let cost_ref = 0.5 * x0.dot(&(reference * x0));
+    let first = &sol.iterations[0];
+    assert_eq!(first.alpha, 1.0);
+    assert!(
+        (first.cost - cost_ref).abs() / cost_ref < 1e-6,
+        "cost {} vs {cost_ref}",
+        first.cost
+    );
+    // The value function's prediction is exact once the nominal is optimal (on the first
+    // iteration the LQ data between grid points is interpolated around u = 0, a 4e-5 error).
+    let last = sol.iterations.last().unwrap();
+    assert!(
+        (last.predicted_cost - cost_ref).abs() / cost_ref < 1e-6,
+        "predicted {} vs {cost_ref}",
+        last.predicted_cost
+    );
+    assert!((sol.cost - cost_ref).abs() / cost_ref < 1e-6);
+}
