@@ -55,11 +55,14 @@ pub struct DerivativeReport {
     pub terminal_gradient: f64,
     /// Terminal cost Hessian (0 when not compared).
     pub terminal_hessian: f64,
+    /// Hessian of the costate-weighted flow `λᵀf` (0 when the model does not provide it),
+    /// against differences of `[A B]ᵀλ`, with `λ_i = 1 + i/NX`.
+    pub flow_costate_hessian: f64,
 }
 
 impl DerivativeReport {
     /// `(block name, worst error)` for every block.
-    pub fn blocks(&self) -> [(&'static str, f64); 12] {
+    pub fn blocks(&self) -> [(&'static str, f64); 13] {
         [
             ("values", self.values),
             ("A", self.a),
@@ -73,6 +76,7 @@ impl DerivativeReport {
             ("cost_hessian", self.cost_hessian),
             ("terminal_gradient", self.terminal_gradient),
             ("terminal_hessian", self.terminal_hessian),
+            ("flow_costate_hessian", self.flow_costate_hessian),
         ]
     }
 
@@ -135,6 +139,9 @@ where
     let mut tmp_x = SVector::<f64, NX>::zeros();
     let mut tmp_i = DVector::zeros(caps.inequality);
     let exact_hessian = sys.cost_hessian_is_exact();
+    let costate = SVector::<f64, NX>::from_fn(|i, _| 1.0 + i as f64 / NX as f64);
+    let mut flow_h = CostQuadratic::<NX, NU>::default();
+    let (mut flow_p, mut flow_m) = (flow.clone(), flow.clone());
 
     for p in points {
         let (mode, t) = (p.mode, p.t);
@@ -144,6 +151,7 @@ where
         sys.state_input_equality_linear(mode, t, &p.x, &p.u, &mut g1)?;
         sys.state_equality_linear(mode, t, &p.x, &mut g2)?;
         sys.inequality_linear(mode, t, &p.x, &p.u, &mut ineq)?;
+        let has_costate = sys.flow_costate_quadratic(mode, t, &p.x, &p.u, &costate, &mut flow_h);
 
         // Real parts equal the f64 evaluation.
         let fx = sys.flow(mode, t, &p.x, &p.u);
@@ -193,6 +201,26 @@ where
 
             let fp = sys.flow(mode, t, &xp, &up);
             let fm = sys.flow(mode, t, &xm, &um);
+            if has_costate {
+                sys.flow_linear(mode, t, &xp, &up, &mut flow_p);
+                sys.flow_linear(mode, t, &xm, &um, &mut flow_m);
+                let (gp_x, gm_x) = (flow_p.a.tr_mul(&costate), flow_m.a.tr_mul(&costate));
+                let (gp_u, gm_u) = (flow_p.b.tr_mul(&costate), flow_m.b.tr_mul(&costate));
+                for i in 0..NX + NU {
+                    let (gp, gm) = if i < NX {
+                        (gp_x[i], gm_x[i])
+                    } else {
+                        (gp_u[i - NX], gm_u[i - NX])
+                    };
+                    let exact = match (i < NX, is_x) {
+                        (true, true) => flow_h.dxx[(i, j)],
+                        (true, false) => flow_h.dxu[(i, j - NX)],
+                        (false, true) => flow_h.dxu[(j, i - NX)],
+                        (false, false) => flow_h.duu[(i - NX, j - NX)],
+                    };
+                    err(&mut rep.flow_costate_hessian, exact, d(gp, gm));
+                }
+            }
             for i in 0..NX {
                 if is_x {
                     err(&mut rep.a, flow.a[(i, j)], d(fp[i], fm[i]));
