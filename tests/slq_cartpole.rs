@@ -214,3 +214,37 @@ fn both_inequality_methods_find_the_same_optimum() {
         b.cost
     );
 }
+
+#[test]
+fn ocs2_task_with_its_input_limit_stays_feasible_with_both_methods() {
+    // OCS2's task as defined: 5 s, |u| ≤ 5, binding during the swing.
+    let projected = solve(Cartpole::default(), 5.0, hamiltonian());
+    let barrier = solve(
+        Cartpole::default(),
+        5.0,
+        SlqSettings {
+            inequality: InequalityMethod::relaxed_barrier(),
+            ..hamiltonian()
+        },
+    );
+    for (sol, violation) in [(&projected, 1e-6), (&barrier, 1e-3)] {
+        let umax = sol
+            .trajectory
+            .inputs
+            .iter()
+            .map(|u| u[0].abs())
+            .fold(0.0, f64::max);
+        assert!(umax <= 5.0 + violation, "max |u| = {umax}");
+        assert!(
+            sol.cost > REFERENCE_COST,
+            "a limited optimum cannot beat the unlimited one"
+        );
+        assert_merit_never_increases(sol);
+    }
+    assert!(
+        (projected.cost - barrier.cost).abs() / barrier.cost < 0.02,
+        "{} vs {}",
+        projected.cost,
+        barrier.cost
+    );
+}

@@ -1,5 +1,8 @@
-//! Real-time-iteration MPC for switched systems (Algorithm 2 of the paper).
+//! Real-time-iteration MPC for switched systems (Algorithm 2 of the paper), and the logs and
+//! plots of solver runs.
 //!
-//! Not built yet: the MPC loop, the policy buffer between solver and controller, and the
-//! closed-loop simulator come after the SLQ and FastSLQ solvers (see the project issues).
+//! The MPC loop, the policy buffer between solver and controller, and the closed-loop
+//! simulator come with the MPC issue; today this crate holds the plotting used by the examples.
 #![warn(missing_docs)]
+
+pub mod plot;

@@ -21,11 +21,24 @@ pub enum InequalityMethod {
     /// (smooth, defined for violated constraints). Optimal for the barrier problem; a
     /// constraint can be violated by at most about `δ` at the solution.
     RelaxedBarrier {
-        /// Barrier weight μ. Default 0.01.
+        /// Barrier weight μ (see [`InequalityMethod::relaxed_barrier`] for defaults).
         mu: f64,
-        /// Relaxation threshold δ. Default 1e-3.
+        /// Relaxation threshold δ.
         delta: f64,
     },
+}
+
+impl InequalityMethod {
+    /// The relaxed barrier with μ = 0.01, δ = 0.01. A violation `v` costs the barrier slope
+    /// `μ(v + 2δ)/δ²`, so a small `δ²/μ` keeps violations small (on the cartpole with a binding
+    /// `|u| ≤ 5`: none), while a larger `δ` softens the barrier's curvature `μ/δ²` and speeds
+    /// convergence.
+    pub fn relaxed_barrier() -> Self {
+        InequalityMethod::RelaxedBarrier {
+            mu: 0.01,
+            delta: 0.01,
+        }
+    }
 }
 
 impl Default for InequalityMethod {
