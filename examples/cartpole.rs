@@ -1,8 +1,8 @@
 //! The cartpole swing-up (OCS2's definition) solved by SLQ.
 //!
 //! `cargo run --release --example cartpole -- [--horizon S] [--qf-scale K] [--no-input-limit]
-//! [--inequality projection|barrier] [--hessian hamiltonian|gauss-newton] [--threads N]
-//! [--out DIR]`
+//! [--inequality projection|barrier] [--hessian hamiltonian|gauss-newton]
+//! [--solver slq|fastslq] [--partitions N] [--threads N] [--out DIR]`
 //!
 //! Prints the iteration table and writes into `--out` (default `out/cartpole`):
 //! `trajectory.csv`, `iterations.csv`, `summary.json` and SVG plots of θ, x, u over time and of
@@ -12,7 +12,8 @@ use clap::{Parser, ValueEnum};
 use ocs::models::Cartpole;
 use ocs::mpc::plot::{line_plot, Series};
 use ocs::{
-    HessianApproximation, InequalityMethod, ModeSchedule, Problem, Slq, SlqSettings, Solution,
+    BackwardPass, HessianApproximation, InequalityMethod, ModeSchedule, Problem, Slq, SlqSettings,
+    Solution,
 };
 use std::error::Error;
 use std::fmt::Write as _;
@@ -39,6 +40,8 @@ enum Hessian {
 enum Solver {
     /// Sequential backward pass.
     Slq,
+    /// Partitioned backward pass, partitions integrated at the same time.
+    Fastslq,
 }
 
 #[derive(Parser, Debug)]
@@ -62,6 +65,9 @@ struct Args {
     /// Solver.
     #[arg(long, value_enum, default_value_t = Solver::Slq)]
     solver: Solver,
+    /// FastSLQ partitions (equal durations; the cartpole has no switches).
+    #[arg(long, default_value_t = 4)]
+    partitions: usize,
     /// Solver threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -102,10 +108,14 @@ fn main() -> Result<(), Box<dyn Error>> {
     };
     let x0 = Cartpole::initial_state();
     let problem = Problem::new(cartpole, ModeSchedule::single(), args.horizon)?;
-    let Solver::Slq = args.solver;
+    if let Solver::Fastslq = args.solver {
+        settings.backward_pass = BackwardPass::Partitioned;
+    }
+    settings.partitions.count = args.partitions;
     let mut solver = Slq::new(settings)?;
     println!(
-        "cartpole swing-up: horizon {} s, Q_f × {}, input limit {}, {:?} inequalities, {:?} Hessian, {} threads",
+        "cartpole swing-up by {:?}: horizon {} s, Q_f × {}, input limit {}, {:?} inequalities, {:?} Hessian, {} threads",
+        args.solver,
         args.horizon,
         args.qf_scale,
         if args.no_input_limit { "none".to_string() } else { "|u| ≤ 5".to_string() },

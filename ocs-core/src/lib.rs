@@ -3,6 +3,7 @@
 
 pub mod ad;
 pub mod check;
+pub(crate) mod fastslq;
 pub mod integrate;
 pub mod problem;
 pub mod scalar;
@@ -18,8 +19,8 @@ pub use problem::{
 };
 pub use scalar::Scalar;
 pub use slq::{
-    HessianApproximation, InequalityMethod, IterationLog, Slq, SlqSettings, Solution, SolverError,
-    Status,
+    BackwardPass, HessianApproximation, InequalityMethod, IterationLog, PartitionSettings, Slq,
+    SlqSettings, Solution, SolverError, Status,
 };
 pub use trajectory::{Policy, Trajectory, ValueFunction};
 

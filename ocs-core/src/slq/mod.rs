@@ -22,9 +22,11 @@ pub(crate) mod rollout;
 mod settings;
 
 pub use settings::{
-    HessianApproximation, InequalityMethod, LineSearchSettings, SettingsError, SlqSettings,
+    BackwardPass, HessianApproximation, InequalityMethod, LineSearchSettings, PartitionSettings,
+    SettingsError, SlqSettings,
 };
 
+use crate::fastslq::{self, Partition};
 use crate::integrate::{IntegrationStats, Integrator, IntegratorError};
 use crate::problem::{
     CostQuadratic, LqPoint, Mode, ModelError, Problem, SwitchedSystem, TerminalQuadratic,
@@ -137,6 +139,13 @@ pub struct IterationLog {
     pub backward_steps: usize,
     /// Rollouts in the line search.
     pub line_search_rollouts: usize,
+    /// Whether the backward pass that produced the step was partitioned (FastSLQ).
+    pub partitioned: bool,
+    /// FastSLQ's boundary consistency: the largest relative difference, over the partition
+    /// boundaries, between the value-function gradient a partition started from (the corrected
+    /// previous iteration's) and the one the next partition computed there in this iteration.
+    /// 0 for a sequential pass.
+    pub boundary_mismatch: f64,
     /// Forward pass (the rollout that produced the nominal) [ms].
     pub forward_ms: f64,
     /// LQ approximation [ms].
@@ -168,6 +177,12 @@ pub struct Solution<const NX: usize, const NU: usize> {
     pub value: ValueFunction<NX>,
     /// One line per iteration.
     pub iterations: Vec<IterationLog>,
+    /// Start times of the backward-pass partitions (just `t0` for SLQ).
+    pub partition_starts: Vec<f64>,
+    /// Backward-pass wall time of each partition in each iteration [ms], row by row
+    /// (`partition_starts.len()` entries per iteration; 0 where the pass was sequential), to
+    /// see FastSLQ's load balance.
+    pub partition_backward_ms: Vec<f64>,
 }
 
 impl<const NX: usize, const NU: usize> Solution<NX, NU> {
@@ -180,6 +195,10 @@ impl<const NX: usize, const NU: usize> Solution<NX, NU> {
 /// Solver-owned buffers, allocated on first use and reused.
 struct Workspace<const NX: usize, const NU: usize> {
     breaks: Vec<(f64, bool)>,
+    partition_starts: Vec<f64>,
+    partitions: Vec<Partition<NX, NU>>,
+    /// Whether `partitions` hold a value function of this solve (FastSLQ's boundary values).
+    have_previous_value: bool,
     nominal: Rollout<NX, NU>,
     candidates: Vec<Rollout<NX, NU>>,
     candidate_failed: Vec<bool>,
@@ -198,16 +217,15 @@ struct Workspace<const NX: usize, const NU: usize> {
 }
 
 impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
-    fn new(settings: &SlqSettings, threads: usize, inequality_capacity: usize) -> Self {
-        let batch = if settings.line_search.batch == 0 {
-            threads
-        } else {
-            settings.line_search.batch
-        };
+    fn new(settings: &SlqSettings, inequality_capacity: usize) -> Self {
+        let batch = settings.line_search.batch;
         let n_alpha = alpha_count(&settings.line_search);
         let n_cand = batch.clamp(1, n_alpha);
         Self {
             breaks: Vec::new(),
+            partition_starts: Vec::new(),
+            partitions: Vec::new(),
+            have_previous_value: false,
             nominal: Rollout::new(settings, inequality_capacity),
             candidates: (0..n_cand)
                 .map(|_| Rollout::new(settings, inequality_capacity))
@@ -329,228 +347,396 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
             .as_ref()
             .is_none_or(|w| w.inequality_capacity != cap)
         {
-            self.ws = Some(Workspace::new(
-                &self.settings,
-                self.pool.current_num_threads(),
-                cap,
-            ));
+            self.ws = Some(Workspace::new(&self.settings, cap));
         }
         let ws = self.ws.as_mut().expect("workspace was just created");
         let settings = &self.settings;
         let sol = &mut self.solution;
 
-        ws.breaks.clear();
-        ws.breaks
-            .extend(problem.schedule().events_within(t0, tf).map(|t| (t, true)));
+        let partitioned = settings.backward_pass == BackwardPass::Partitioned;
+        let mut breaks = std::mem::take(&mut ws.breaks);
+        let mut starts = std::mem::take(&mut ws.partition_starts);
+        fastslq::plan(
+            &settings.partitions,
+            partitioned,
+            problem.schedule(),
+            t0,
+            tf,
+            &mut breaks,
+            &mut starts,
+        );
+        if ws.partitions.len() != starts.len() {
+            ws.partitions.clear();
+            ws.partitions
+                .extend((0..starts.len()).map(|_| Partition::new(settings)));
+        }
+        fastslq::assign(&mut ws.partitions, &starts, &breaks);
+        ws.have_previous_value = false;
         let horizon = Horizon {
             schedule: problem.schedule(),
             t0,
             tf,
-            breaks: &ws.breaks,
+            breaks: &breaks,
         };
+        let result = iterate(
+            sys,
+            settings,
+            &horizon,
+            x0,
+            warm_start,
+            ws,
+            sol,
+            partitioned,
+        );
+        ws.breaks = breaks;
+        sol.partition_starts.clone_from(&starts);
+        ws.partition_starts = starts;
+        result
+    }
+}
 
-        let control = match warm_start {
-            Some(p) if !p.is_empty() => Control::Policy(p),
-            _ => Control::Zero,
-        };
-        rollout(sys, &horizon, x0, &control, settings, &mut ws.nominal)?;
+/// The SLQ iterations of one solve.
+#[allow(clippy::too_many_arguments)]
+fn iterate<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    settings: &SlqSettings,
+    horizon: &Horizon<'_>,
+    x0: &SVector<f64, NX>,
+    warm_start: Option<&Policy<NX, NU>>,
+    ws: &mut Workspace<NX, NU>,
+    sol: &mut Solution<NX, NU>,
+    fast: bool,
+) -> Result<(), SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let control = match warm_start {
+        Some(p) if !p.is_empty() => Control::Policy(p),
+        _ => Control::Zero,
+    };
+    rollout(sys, horizon, x0, &control, settings, &mut ws.nominal)?;
 
-        let mut rho = settings.state_penalty;
-        let w_merit = settings.constraint_merit_weight;
-        sol.iterations.clear();
-        sol.status = None;
-        let mut status = Status::MaxIterations;
-        let mut forward_ms = ws.nominal.summary.seconds * 1e3;
-        let mut forward_steps = ws.nominal.summary.stats.accepted;
-        for iteration in 0..settings.max_iterations {
-            let n = ws.nominal.traj.len();
-            // --- LQ approximation, in parallel over the points, then the backward pass; with
-            // the Hamiltonian's curvature once a previous value function gives the costate,
-            // falling back to Gauss-Newton if that makes the backward pass diverge.
-            while ws.lq.len() < n {
-                ws.lq.push(sys.create_lq_point());
-                ws.proj.push(ProjectedLq::default());
-                ws.proj_free.push(ProjectedLq::default());
-                ws.pinned.push(0);
-                ws.value.push(RiccatiState::default());
-                ws.update.push(ControllerUpdate::default());
-            }
-            let traj = &ws.nominal.traj;
-            let mut hamiltonian =
-                settings.hessian == HessianApproximation::Hamiltonian && iteration > 0;
-            let (lq_ms, backward_ms, bstats) = loop {
-                let clock = Instant::now();
-                let costate = hamiltonian.then_some(&sol.value);
-                lq_step(
-                    sys,
-                    settings,
-                    traj,
-                    &ws.nominal.projected,
-                    costate,
-                    rho,
-                    &mut ws.lq[..n],
-                    &mut ws.proj[..n],
-                    &mut ws.proj_free[..n],
-                    &mut ws.pinned[..n],
-                )?;
-                let lq_ms = clock.elapsed().as_secs_f64() * 1e3;
-                let clock = Instant::now();
-                let end = RiccatiState::default();
-                let result = backward_range(
-                    sys,
-                    traj,
-                    &ws.proj[..n],
-                    &mut ws.value[..n],
-                    &mut ws.backward,
-                    &mut ws.interp,
-                    &mut ws.terminal,
-                    0,
-                    n - 1,
-                    &end,
-                );
-                match result {
-                    Ok(stats) => break (lq_ms, clock.elapsed().as_secs_f64() * 1e3, stats),
-                    Err(SolverError::NonFiniteValueFunction { .. } | SolverError::Backward(_))
-                        if hamiltonian =>
-                    {
-                        hamiltonian = false;
-                    }
-                    Err(e) => return Err(e),
+    let mut rho = settings.state_penalty;
+    let w_merit = settings.constraint_merit_weight;
+    sol.iterations.clear();
+    sol.partition_backward_ms.clear();
+    sol.partition_backward_ms
+        .reserve(settings.max_iterations * ws.partitions.len());
+    sol.status = None;
+    let mut status = Status::MaxIterations;
+    let mut forward_ms = ws.nominal.summary.seconds * 1e3;
+    let mut forward_steps = ws.nominal.summary.stats.accepted;
+    for iteration in 0..settings.max_iterations {
+        let n = ws.nominal.traj.len();
+        while ws.lq.len() < n {
+            ws.lq.push(sys.create_lq_point());
+            ws.proj.push(ProjectedLq::default());
+            ws.proj_free.push(ProjectedLq::default());
+            ws.pinned.push(0);
+            ws.value.push(RiccatiState::default());
+            ws.update.push(ControllerUpdate::default());
+        }
+        fastslq::locate(&mut ws.partitions, &ws.nominal.segment_starts, n);
+        // FastSLQ integrates its partitions at once from the previous value function; the
+        // first iteration has none and sweeps sequentially.
+        let mut partitioned = fast && ws.have_previous_value;
+
+        // --- LQ approximation (parallel over the points) and backward pass. With the
+        // Hamiltonian's curvature once a previous value function gives the costate; if that, or
+        // the partitioned pass, makes the backward pass diverge, fall back and redo.
+        let mut hamiltonian =
+            settings.hessian == HessianApproximation::Hamiltonian && iteration > 0;
+        let (lq_ms, mut backward_ms, mut bstats, mut mismatch) = loop {
+            let clock = Instant::now();
+            let costate = hamiltonian.then_some(&sol.value);
+            lq_step(
+                sys,
+                settings,
+                &ws.nominal.traj,
+                &ws.nominal.projected,
+                costate,
+                rho,
+                &mut ws.lq[..n],
+                &mut ws.proj[..n],
+                &mut ws.proj_free[..n],
+                &mut ws.pinned[..n],
+            )?;
+            let lq_ms = clock.elapsed().as_secs_f64() * 1e3;
+            let clock = Instant::now();
+            match backward_pass(sys, settings, ws, n, partitioned, rho) {
+                Ok((stats, mismatch)) => {
+                    break (lq_ms, clock.elapsed().as_secs_f64() * 1e3, stats, mismatch)
                 }
-            };
-            let clock = Instant::now();
-            // The nominal cost-to-go completes s₀ (see `riccati`).
-            for (k, v) in ws.value[..n].iter_mut().enumerate() {
-                v.s0 += ws.nominal.running_to_go(k, rho);
-            }
-            let (proj, proj_free, value) = (&ws.proj[..n], &ws.proj_free[..n], &ws.value[..n]);
-            let (lq, pinned) = (&ws.lq[..n], &ws.pinned[..n]);
-            {
-                ws.update[..n]
-                    .par_iter_mut()
-                    .enumerate()
-                    .for_each(|(k, up)| {
-                        if pinned[k] > 0 {
-                            // Release the pinned inequalities when the step without them keeps
-                            // them satisfied (their multipliers would have the wrong sign).
-                            up.compute(&proj_free[k], &value[k]);
-                            if free_step_is_feasible(&lq[k], pinned[k], up) {
-                                return;
-                            }
-                        }
-                        up.compute(&proj[k], &value[k]);
-                    });
-            }
-            let backward_ms = backward_ms + clock.elapsed().as_secs_f64() * 1e3;
-
-            // --- Line search.
-            let clock = Instant::now();
-            let merit0 = ws.nominal.summary.merit(rho, w_merit);
-            let predicted = value[0].s0;
-            let descent = (merit0 - predicted).max(0.0);
-            let ls = &settings.line_search;
-            let n_alpha = alpha_count(ls);
-            let batch = ws.candidates.len();
-            let mut chosen: Option<(usize, f64)> = None;
-            let mut rollouts = 0;
-            let mut first = 0;
-            while first < n_alpha && chosen.is_none() {
-                let count = batch.min(n_alpha - first);
-                let update = &ws.update[..n];
-                let nominal = &ws.nominal.traj;
-                let failed = &mut ws.candidate_failed[..count];
+                Err(SolverError::NonFiniteValueFunction { .. } | SolverError::Backward(_))
+                    if hamiltonian || partitioned =>
                 {
-                    ws.candidates[..count]
-                        .par_iter_mut()
-                        .zip(failed.par_iter_mut())
-                        .enumerate()
-                        .try_for_each(|(c, (ro, failed))| {
-                            let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
-                            let control = Control::Step {
-                                nominal,
-                                update,
-                                alpha,
-                            };
-                            match rollout(sys, &horizon, x0, &control, settings, ro) {
-                                Ok(()) => {
-                                    *failed = false;
-                                    Ok(())
-                                }
-                                // A diverging candidate is a rejected step, not an error.
-                                Err(SolverError::Forward(_)) => {
-                                    *failed = true;
-                                    Ok(())
-                                }
-                                Err(e) => Err(e),
-                            }
-                        })?;
-                }
-                rollouts += count;
-                let mut best = f64::INFINITY;
-                for c in 0..count {
-                    if ws.candidate_failed[c] {
-                        continue;
-                    }
-                    let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
-                    let m = ws.candidates[c].summary.merit(rho, w_merit);
-                    if m.is_finite() && m <= merit0 - ls.armijo * alpha * descent && m < best {
-                        best = m;
-                        chosen = Some((c, alpha));
+                    if hamiltonian {
+                        hamiltonian = false;
+                    } else {
+                        partitioned = false;
                     }
                 }
-                first += count;
+                Err(e) => return Err(e),
             }
-            let line_search_ms = clock.elapsed().as_secs_f64() * 1e3;
+        };
+        let clock = Instant::now();
+        controller_update(ws, n);
+        backward_ms += clock.elapsed().as_secs_f64() * 1e3;
 
-            // --- Policy and value of this iteration, on the grid they were computed on.
-            let alpha = chosen.map_or(0.0, |c| c.1);
-            record_policy(&mut sol.policy, &ws.nominal.traj, &ws.update[..n], alpha);
-            record_value(&mut sol.value, &ws.nominal.traj, &ws.value[..n]);
-            if let Some((c, _)) = chosen {
-                std::mem::swap(&mut ws.nominal, &mut ws.candidates[c]);
-            }
-            let s = ws.nominal.summary;
-            let merit = s.merit(rho, w_merit);
-            sol.iterations.push(IterationLog {
-                iteration,
-                cost: s.cost,
-                merit,
-                ise_state_input: s.ise1,
-                ise_state: s.ise2,
-                alpha,
-                penalty: rho,
-                predicted_cost: predicted,
-                grid_points: n,
-                forward_steps,
-                backward_steps: bstats.accepted,
-                line_search_rollouts: rollouts,
-                forward_ms,
-                lq_ms,
-                backward_ms,
-                line_search_ms,
-            });
-            forward_ms = s.seconds * 1e3;
-            forward_steps = s.stats.accepted;
-            if chosen.is_none() {
-                status = Status::Stalled;
-                break;
-            }
-            let rel = (merit0 - merit).abs() / merit.abs().max(1.0);
-            if rel < settings.cost_tolerance && s.ise1 < settings.constraint_tolerance {
-                status = Status::Converged;
-                break;
-            }
-            rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+        // --- Line search; after a partitioned backward pass that finds no step, the
+        // sequential pass is tried before giving up.
+        let clock = Instant::now();
+        let merit0 = ws.nominal.summary.merit(rho, w_merit);
+        let mut predicted = ws.value[0].s0;
+        let (mut chosen, mut rollouts) = line_search(
+            sys,
+            settings,
+            horizon,
+            x0,
+            ws,
+            n,
+            rho,
+            merit0,
+            predicted,
+            partitioned,
+        )?;
+        if chosen.is_none() && partitioned {
+            partitioned = false;
+            let c2 = Instant::now();
+            let (stats, _) = backward_pass(sys, settings, ws, n, false, rho)?;
+            bstats += stats;
+            mismatch = 0.0;
+            controller_update(ws, n);
+            backward_ms += c2.elapsed().as_secs_f64() * 1e3;
+            predicted = ws.value[0].s0;
+            let (c, r) = line_search(
+                sys, settings, horizon, x0, ws, n, rho, merit0, predicted, false,
+            )?;
+            chosen = c;
+            rollouts += r;
+        }
+        let line_search_ms = clock.elapsed().as_secs_f64() * 1e3;
+        for p in &ws.partitions {
+            sol.partition_backward_ms
+                .push(if partitioned { p.ms } else { 0.0 });
+        }
+
+        // --- Policy and value of this iteration, on the grid they were computed on.
+        let alpha = chosen.map_or(0.0, |c| c.1);
+        record_policy(&mut sol.policy, &ws.nominal.traj, &ws.update[..n], alpha);
+        record_value(&mut sol.value, &ws.nominal.traj, &ws.value[..n]);
+        if let Some((c, _)) = chosen {
+            std::mem::swap(&mut ws.nominal, &mut ws.candidates[c]);
         }
         let s = ws.nominal.summary;
-        sol.status = Some(status);
-        sol.cost = s.cost;
-        sol.merit = s.merit(rho, w_merit);
-        sol.ise_state_input = s.ise1;
-        sol.ise_state = s.ise2;
-        sol.trajectory.assign(&ws.nominal.traj);
-        Ok(())
+        let merit = s.merit(rho, w_merit);
+        sol.iterations.push(IterationLog {
+            iteration,
+            cost: s.cost,
+            merit,
+            ise_state_input: s.ise1,
+            ise_state: s.ise2,
+            alpha,
+            penalty: rho,
+            predicted_cost: predicted,
+            grid_points: n,
+            forward_steps,
+            backward_steps: bstats.accepted,
+            line_search_rollouts: rollouts,
+            partitioned,
+            boundary_mismatch: mismatch,
+            forward_ms,
+            lq_ms,
+            backward_ms,
+            line_search_ms,
+        });
+        forward_ms = s.seconds * 1e3;
+        forward_steps = s.stats.accepted;
+        if chosen.is_none() {
+            status = Status::Stalled;
+            break;
+        }
+        // Converged: a full step changes the merit by less than the tolerance, or the LQ model
+        // predicts less than that to gain. (A small change from a short step is no sign of
+        // convergence: the line search may just have cut the step.)
+        let scale = merit.abs().max(1.0);
+        let small_change = (merit0 - merit).abs() / scale < settings.cost_tolerance
+            && alpha >= settings.line_search.max_step;
+        let nothing_predicted = (merit0 - predicted).abs() / scale < settings.cost_tolerance;
+        if (small_change || nothing_predicted) && s.ise1 < settings.constraint_tolerance {
+            status = Status::Converged;
+            break;
+        }
+        rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
     }
+    let s = ws.nominal.summary;
+    sol.status = Some(status);
+    sol.cost = s.cost;
+    sol.merit = s.merit(rho, w_merit);
+    sol.ise_state_input = s.ise1;
+    sol.ise_state = s.ise2;
+    sol.trajectory.assign(&ws.nominal.traj);
+    Ok(())
+}
+
+/// The backward pass over the whole grid, sequential or partitioned; completes `s₀` with the
+/// nominal cost-to-go and keeps each partition's start value for the next iteration.
+fn backward_pass<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    settings: &SlqSettings,
+    ws: &mut Workspace<NX, NU>,
+    n: usize,
+    partitioned: bool,
+    rho: f64,
+) -> Result<(IntegrationStats, f64), SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let traj = &ws.nominal.traj;
+    let stats = if partitioned {
+        let nominal = &ws.nominal;
+        fastslq::boundary_values(
+            &mut ws.partitions,
+            traj,
+            settings.partitions.correct_boundaries,
+            |k| nominal.running_to_go(k, rho),
+        );
+        fastslq::run(
+            sys,
+            traj,
+            &ws.proj[..n],
+            &mut ws.partitions,
+            &mut ws.value[..n],
+            0,
+        )?
+    } else {
+        backward_range(
+            sys,
+            traj,
+            &ws.proj[..n],
+            &mut ws.value[..n],
+            &mut ws.backward,
+            &mut ws.interp,
+            &mut ws.terminal,
+            0,
+            n - 1,
+            &RiccatiState::default(),
+        )?
+    };
+    let mismatch = if partitioned {
+        fastslq::boundary_mismatch(&ws.partitions, &ws.value[..n])
+    } else {
+        0.0
+    };
+    // The nominal cost-to-go completes s₀ (see `riccati`).
+    for (k, v) in ws.value[..n].iter_mut().enumerate() {
+        v.s0 += ws.nominal.running_to_go(k, rho);
+    }
+    for p in ws.partitions.iter_mut() {
+        p.prev_state = traj.states[p.lo];
+        p.prev_value.clone_from(&ws.value[p.lo]);
+    }
+    ws.have_previous_value = true;
+    Ok((stats, mismatch))
+}
+
+/// Lines 31–32 of Algorithm 1 at every point, in parallel.
+fn controller_update<const NX: usize, const NU: usize>(ws: &mut Workspace<NX, NU>, n: usize) {
+    let (proj, proj_free, value) = (&ws.proj[..n], &ws.proj_free[..n], &ws.value[..n]);
+    let (lq, pinned) = (&ws.lq[..n], &ws.pinned[..n]);
+    ws.update[..n]
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(k, up)| {
+            if pinned[k] > 0 {
+                // Release the pinned inequalities when the step without them keeps them
+                // satisfied (their multipliers would have the wrong sign).
+                up.compute(&proj_free[k], &value[k]);
+                if free_step_is_feasible(&lq[k], pinned[k], up) {
+                    return;
+                }
+            }
+            up.compute(&proj[k], &value[k]);
+        });
+}
+
+/// Rolls out step candidates α = α_max, α_max/2, … in parallel batches; returns the chosen
+/// candidate buffer and α, and the number of rollouts. With `check_prediction` (FastSLQ) a
+/// step must also land within the relative tolerance of the merit the value function
+/// predicts for it, `V̂(α) = m₀ − (m₀ − V̂)(2α − α²)` (the LQ model's cost along the step).
+#[allow(clippy::too_many_arguments)]
+fn line_search<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    settings: &SlqSettings,
+    horizon: &Horizon<'_>,
+    x0: &SVector<f64, NX>,
+    ws: &mut Workspace<NX, NU>,
+    n: usize,
+    rho: f64,
+    merit0: f64,
+    predicted: f64,
+    check_prediction: bool,
+) -> Result<(Option<(usize, f64)>, usize), SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let w_merit = settings.constraint_merit_weight;
+    let descent = (merit0 - predicted).max(0.0);
+    let ls = &settings.line_search;
+    let n_alpha = alpha_count(ls);
+    let batch = ws.candidates.len();
+    let mut chosen: Option<(usize, f64)> = None;
+    let mut rollouts = 0;
+    let mut first = 0;
+    while first < n_alpha && chosen.is_none() {
+        let count = batch.min(n_alpha - first);
+        let update = &ws.update[..n];
+        let nominal = &ws.nominal.traj;
+        ws.candidates[..count]
+            .par_iter_mut()
+            .zip(ws.candidate_failed[..count].par_iter_mut())
+            .enumerate()
+            .try_for_each(|(c, (ro, failed))| {
+                let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
+                let control = Control::Step {
+                    nominal,
+                    update,
+                    alpha,
+                };
+                match rollout(sys, horizon, x0, &control, settings, ro) {
+                    Ok(()) => {
+                        *failed = false;
+                        Ok(())
+                    }
+                    // A diverging candidate is a rejected step, not an error.
+                    Err(SolverError::Forward(_)) => {
+                        *failed = true;
+                        Ok(())
+                    }
+                    Err(e) => Err(e),
+                }
+            })?;
+        rollouts += count;
+        let mut best = f64::INFINITY;
+        for c in 0..count {
+            if ws.candidate_failed[c] {
+                continue;
+            }
+            let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
+            let m = ws.candidates[c].summary.merit(rho, w_merit);
+            let armijo = m <= merit0 - ls.armijo * alpha * descent;
+            let expected = merit0 - (merit0 - predicted) * (2.0 * alpha - alpha * alpha);
+            let close = !check_prediction
+                || (m - expected).abs()
+                    <= settings.partitions.prediction_tolerance * expected.abs().max(1e-12);
+            if m.is_finite() && armijo && close && m < best {
+                best = m;
+                chosen = Some((c, alpha));
+            }
+        }
+        first += count;
+    }
+    Ok((chosen, rollouts))
 }
 
 /// Tolerance on `h` below which a projected inequality counts as active.
@@ -754,7 +940,8 @@ fn record_value<const NX: usize, const NU: usize>(
 }
 
 /// Integrates the Riccati-like equations backward over grid points `lo..=hi`, starting from
-/// `end` at `hi` (plus the terminal cost if a mode ends there).
+/// `end` at `hi` (plus the terminal cost if a mode ends there). `value[i]` is grid point
+/// `lo + i`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn backward_range<Sys, const NX: usize, const NU: usize>(
     sys: &Sys,
@@ -780,13 +967,14 @@ where
         v.s += term.dx;
         v.s0 += term.value;
     };
-    value[hi].copy_from(end);
+    debug_assert_eq!(value.len(), hi - lo + 1);
+    value[hi - lo].copy_from(end);
     if traj.mode_ends[hi] {
-        add_terminal(&mut value[hi], hi, term);
+        add_terminal(&mut value[hi - lo], hi, term);
     }
     for k in (lo..hi).rev() {
-        let (head, tail) = value.split_at_mut(k + 1);
-        let y = &mut head[k];
+        let (head, tail) = value.split_at_mut(k - lo + 1);
+        let y = &mut head[k - lo];
         y.copy_from(&tail[0]);
         let (ta, tb) = (traj.times[k], traj.times[k + 1]);
         if tb - ta > 1e-14 {

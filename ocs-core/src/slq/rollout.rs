@@ -149,6 +149,8 @@ pub(crate) struct Rollout<const NX: usize, const NU: usize> {
     pub cum_ise2: Vec<f64>,
     /// Whether the input at each grid point was projected onto the inequalities.
     pub projected: Vec<bool>,
+    /// Grid index of the first point of each segment (between consecutive breaks).
+    pub segment_starts: Vec<usize>,
     pub summary: RolloutSummary,
     integ: Integrator<Augmented<NX>>,
     h: DVector<f64>,
@@ -162,6 +164,7 @@ impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
             cum_running: Vec::new(),
             cum_ise2: Vec::new(),
             projected: Vec::new(),
+            segment_starts: Vec::new(),
             summary: RolloutSummary::default(),
             integ: Integrator::new(settings.forward.clone(), &Augmented::default()),
             h: DVector::zeros(inequality_capacity),
@@ -254,12 +257,14 @@ where
         cum_running,
         cum_ise2,
         projected,
+        segment_starts,
         summary,
         integ,
         h,
         lin,
     } = ro;
     projected.clear();
+    segment_starts.clear();
     integ.reset();
     traj.clear();
     cum_running.clear();
@@ -294,6 +299,7 @@ where
         };
         let mode = horizon.schedule.mode_at(a);
         let first = traj.len();
+        segment_starts.push(first);
         traj.push(a, y.x, SVector::zeros(), mode, false);
         cum_running.push(y.cost + y.barrier);
         cum_ise2.push(y.ise2);

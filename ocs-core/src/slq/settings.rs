@@ -61,6 +61,52 @@ pub enum HessianApproximation {
     Hamiltonian,
 }
 
+/// How the backward pass runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackwardPass {
+    /// One sweep from the final time to the start (SLQ).
+    #[default]
+    Sequential,
+    /// FastSLQ (section II-B): the horizon split into partitions whose Riccati equations are
+    /// integrated at the same time, each started from the previous iteration's value function
+    /// of the partition after it, corrected at the current nominal state. The first iteration
+    /// (no previous value function) sweeps sequentially.
+    Partitioned,
+}
+
+/// Where FastSLQ splits the horizon. The partitioning never depends on the thread count, so a
+/// result does not either.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PartitionSettings {
+    /// Partition start times given by the user (inside the horizon); empty = automatic.
+    /// Default empty.
+    pub times: Vec<f64>,
+    /// Automatic partitioning: at the switching times when the horizon has at least `count`
+    /// modes (grouping consecutive modes so that there are `count` partitions), else `count`
+    /// partitions of equal duration. Default 4.
+    pub count: usize,
+    /// The paper's extra line-search criterion: a step is taken only if its merit is within
+    /// this relative distance of the merit the (approximate) value function predicts for it.
+    /// Default 0.05.
+    pub prediction_tolerance: f64,
+    /// Correct each partition's final value to the current nominal state (the paper's
+    /// boundary equations). Off only to show what the correction does. Default true.
+    pub correct_boundaries: bool,
+}
+
+impl Default for PartitionSettings {
+    fn default() -> Self {
+        Self {
+            times: Vec::new(),
+            count: 4,
+            prediction_tolerance: 0.05,
+            correct_boundaries: true,
+        }
+    }
+}
+
 /// Line-search settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -73,8 +119,10 @@ pub struct LineSearchSettings {
     /// `merit(α) ≤ merit(0) − c · α · max(0, merit(0) − V̂)` with `V̂` the cost the value
     /// function predicts. Default 1e-4.
     pub armijo: f64,
-    /// Candidates rolled out at once (in parallel); 0 = the number of threads. Larger batches
-    /// waste work when the first step is taken, smaller ones wait when it is not. Default 0.
+    /// Candidates rolled out at once (in parallel); the lowest merit of a batch wins. Larger
+    /// batches waste work when the first step is taken, smaller ones wait when it is not. It is
+    /// a setting and not the thread count so that results never depend on the threads.
+    /// Default 2.
     pub batch: usize,
 }
 
@@ -84,7 +132,7 @@ impl Default for LineSearchSettings {
             max_step: 1.0,
             min_step: 1.0 / 1024.0,
             armijo: 1e-4,
-            batch: 0,
+            batch: 2,
         }
     }
 }
@@ -95,7 +143,8 @@ impl Default for LineSearchSettings {
 pub struct SlqSettings {
     /// Most iterations. Default 50.
     pub max_iterations: usize,
-    /// Converged when the relative cost change `|ΔJ| / max(|J|, 1)` falls below this and the
+    /// Converged when a full step changes the merit by less than this relative amount
+    /// (`|Δm| / max(|m|, 1)`), or the LQ model predicts less than that to gain, and the
     /// constraints meet `constraint_tolerance`. Default 1e-6.
     pub cost_tolerance: f64,
     /// Converged only when the integrated squared violation (ISE) of the state-input equalities
@@ -114,6 +163,10 @@ pub struct SlqSettings {
     pub inequality: InequalityMethod,
     /// Curvature of the LQ model. Default Gauss-Newton (the paper's SLQ).
     pub hessian: HessianApproximation,
+    /// Sequential (SLQ) or partitioned (FastSLQ) backward pass. Default sequential.
+    pub backward_pass: BackwardPass,
+    /// FastSLQ's partitions.
+    pub partitions: PartitionSettings,
     /// Forward pass integrator: its accepted steps form the time grid. Default Dormand-Prince
     /// 5(4), atol 1e-7, rtol 1e-5, step ≤ 0.01 s.
     pub forward: IntegratorSettings,
@@ -137,6 +190,8 @@ impl Default for SlqSettings {
             state_penalty_max: 1e6,
             inequality: InequalityMethod::default(),
             hessian: HessianApproximation::default(),
+            backward_pass: BackwardPass::default(),
+            partitions: PartitionSettings::default(),
             forward: IntegratorSettings::default(),
             backward: IntegratorSettings {
                 max_step: 1.0,
@@ -172,6 +227,14 @@ fn invalid(field: &str, reason: &'static str) -> SettingsError {
 }
 
 impl SlqSettings {
+    /// FastSLQ: the default settings with the partitioned backward pass.
+    pub fn fast() -> Self {
+        Self {
+            backward_pass: BackwardPass::Partitioned,
+            ..Self::default()
+        }
+    }
+
     /// Parses settings from TOML; absent fields keep their defaults. Validates the result.
     pub fn from_toml(text: &str) -> Result<Self, SettingsError> {
         let s: Self = toml::from_str(text).map_err(|e| SettingsError::Toml(e.to_string()))?;
@@ -223,12 +286,31 @@ impl SlqSettings {
                 return Err(invalid(&format!("{name}.{field}"), reason));
             }
         }
+        let p = &self.partitions;
+        if p.count == 0 {
+            return Err(invalid("partitions.count", "must be ≥ 1"));
+        }
+        if !(p.prediction_tolerance.is_finite() && p.prediction_tolerance > 0.0) {
+            return Err(invalid(
+                "partitions.prediction_tolerance",
+                "must be finite and > 0",
+            ));
+        }
+        if p.times.iter().any(|t| !t.is_finite()) || p.times.windows(2).any(|w| w[1] <= w[0]) {
+            return Err(invalid(
+                "partitions.times",
+                "must be finite and strictly increasing",
+            ));
+        }
         let ls = &self.line_search;
         if !(pos(ls.max_step) && ls.max_step <= 1.0) {
             return Err(invalid("line_search.max_step", "must be in (0, 1]"));
         }
         if !(pos(ls.min_step) && ls.min_step <= ls.max_step) {
             return Err(invalid("line_search.min_step", "must be in (0, max_step]"));
+        }
+        if ls.batch == 0 {
+            return Err(invalid("line_search.batch", "must be ≥ 1"));
         }
         if !(ls.armijo.is_finite() && (0.0..1.0).contains(&ls.armijo)) {
             return Err(invalid("line_search.armijo", "must be in [0, 1)"));

@@ -1,0 +1,132 @@
+//! Backward-pass and iteration times of SLQ and FastSLQ with 1, 2 and 4 threads.
+//!
+//! `cargo run --release --example bench_backward -- [--iterations N] [--repeats R]`
+//!
+//! Two problems: the cartpole swing-up over a long horizon (20 s, no input limit, ~2000 grid
+//! points, four equal-time partitions) and a switched linear system with 40 modes over 20 s
+//! (partitions at the switches, 10 modes each with `--partitions 4`). Each configuration runs
+//! `repeats` solves of `iterations` iterations (Gauss-Newton, a fixed iteration count so all
+//! configurations do the same work) and reports the mean backward pass per iteration (the
+//! partitioned iterations only for FastSLQ) and the mean whole iteration.
+
+use clap::Parser;
+use ocs::models::{Cartpole, SwitchedLinear};
+use ocs::nalgebra::SVector;
+use ocs::{BackwardPass, Mode, ModeSchedule, Problem, Slq, SlqSettings, SwitchedSystem};
+use std::error::Error;
+
+#[derive(Parser, Debug)]
+#[command(about = "SLQ vs FastSLQ backward-pass timing")]
+struct Args {
+    /// Iterations per solve.
+    #[arg(long, default_value_t = 8)]
+    iterations: usize,
+    /// Solves per configuration.
+    #[arg(long, default_value_t = 10)]
+    repeats: usize,
+    /// FastSLQ partitions.
+    #[arg(long, default_value_t = 4)]
+    partitions: usize,
+}
+
+struct Timing {
+    backward_ms: f64,
+    iteration_ms: f64,
+}
+
+fn time<Sys: SwitchedSystem<NX, NU>, const NX: usize, const NU: usize>(
+    problem: &Problem<Sys>,
+    x0: &SVector<f64, NX>,
+    fast: bool,
+    threads: usize,
+    args: &Args,
+) -> Result<Timing, Box<dyn Error>> {
+    let mut settings = SlqSettings {
+        threads,
+        max_iterations: args.iterations,
+        ..SlqSettings::default()
+    };
+    settings.partitions.count = args.partitions;
+    if fast {
+        settings.backward_pass = BackwardPass::Partitioned;
+    }
+    // Only the line search would stop early; a tolerance of 0 is not valid, so use a tiny one.
+    settings.cost_tolerance = 1e-300;
+    let mut solver = Slq::new(settings)?;
+    solver.solve(problem, 0.0, x0, None)?; // warm-up: workspace and pool
+    let (mut backward, mut nb, mut total, mut nt) = (0.0, 0usize, 0.0, 0usize);
+    for _ in 0..args.repeats {
+        let sol = solver.solve(problem, 0.0, x0, None)?;
+        for it in &sol.iterations {
+            if !fast || it.partitioned {
+                backward += it.backward_ms;
+                nb += 1;
+            }
+            total += it.lq_ms + it.backward_ms + it.line_search_ms;
+            nt += 1;
+        }
+    }
+    Ok(Timing {
+        backward_ms: backward / nb.max(1) as f64,
+        iteration_ms: total / nt.max(1) as f64,
+    })
+}
+
+fn table<Sys: SwitchedSystem<NX, NU>, const NX: usize, const NU: usize>(
+    name: &str,
+    problem: &Problem<Sys>,
+    x0: &SVector<f64, NX>,
+    args: &Args,
+) -> Result<(), Box<dyn Error>> {
+    println!("\n{name}");
+    println!("| solver | threads | backward pass [ms] | speed-up vs 1 thread | iteration [ms] | speed-up vs SLQ 1 thread |");
+    println!("|---|---|---|---|---|---|");
+    let base = time(problem, x0, false, 1, args)?;
+    for fast in [false, true] {
+        let mut one = None;
+        for threads in [1, 2, 4] {
+            let t = if !fast && threads == 1 {
+                Timing { ..base }
+            } else {
+                time(problem, x0, fast, threads, args)?
+            };
+            let one_b = *one.get_or_insert(t.backward_ms);
+            println!(
+                "| {} | {threads} | {:.3} | {:.2}× | {:.3} | {:.2}× |",
+                if fast { "FastSLQ" } else { "SLQ" },
+                t.backward_ms,
+                one_b / t.backward_ms,
+                t.iteration_ms,
+                base.iteration_ms / t.iteration_ms
+            );
+        }
+    }
+    Ok(())
+}
+
+fn main() -> Result<(), Box<dyn Error>> {
+    let args = Args::parse();
+    let cp = Cartpole {
+        input_limit: None,
+        ..Cartpole::default()
+    };
+    let problem = Problem::new(cp, ModeSchedule::single(), 20.0)?;
+    table(
+        "cartpole, 20 s horizon",
+        &problem,
+        &Cartpole::initial_state(),
+        &args,
+    )?;
+
+    let modes: Vec<Mode> = (0..40).map(|i| Mode(i % 3)).collect();
+    let times: Vec<f64> = (1..40).map(|i| i as f64 * 0.5).collect();
+    let schedule = ModeSchedule::new(modes, times)?;
+    let problem = Problem::new(SwitchedLinear::default(), schedule, 20.0)?;
+    table(
+        "switched linear, 40 modes over 20 s",
+        &problem,
+        &SVector::from([0.5, 1.0, -1.0]),
+        &args,
+    )?;
+    Ok(())
+}
