@@ -104,11 +104,13 @@ pub enum SolverError {
 /// How a solve ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Status {
-    /// Relative merit change and constraint violation below their tolerances.
+    /// Relative merit change (or predicted gain) and constraint violation below their
+    /// tolerances.
     Converged,
     /// The iteration limit was reached first.
     MaxIterations,
-    /// No step length decreased the merit: the solution cannot be improved from here.
+    /// No step length decreased the merit although the LQ model predicts a gain (above
+    /// `stall_tolerance`): the solution cannot be improved from here.
     Stalled,
 }
 
@@ -552,14 +554,20 @@ where
         });
         forward_ms = s.seconds * 1e3;
         forward_steps = s.stats.accepted;
+        let scale = merit.abs().max(1.0);
         if chosen.is_none() {
-            status = Status::Stalled;
+            let converged = (merit0 - predicted).abs() / scale < settings.stall_tolerance
+                && s.ise1 < settings.constraint_tolerance;
+            status = if converged {
+                Status::Converged
+            } else {
+                Status::Stalled
+            };
             break;
         }
         // Converged: a full step changes the merit by less than the tolerance, or the LQ model
         // predicts less than that to gain. (A small change from a short step is no sign of
         // convergence: the line search may just have cut the step.)
-        let scale = merit.abs().max(1.0);
         let small_change = (merit0 - merit).abs() / scale < settings.cost_tolerance
             && alpha >= settings.line_search.max_step;
         let nothing_predicted = (merit0 - predicted).abs() / scale < settings.cost_tolerance;

@@ -147,6 +147,11 @@ pub struct SlqSettings {
     /// (`|Δm| / max(|m|, 1)`), or the LQ model predicts less than that to gain, and the
     /// constraints meet `constraint_tolerance`. Default 1e-6.
     pub cost_tolerance: f64,
+    /// When no step length decreases the merit, the solve counts as converged if the LQ model
+    /// predicts a relative gain below this (what is left is the time grid's discretisation
+    /// error: the LQ model is interpolated between grid points), else it ends `Stalled`.
+    /// Default 1e-4.
+    pub stall_tolerance: f64,
     /// Converged only when the integrated squared violation (ISE) of the state-input equalities
     /// is below this. Default 1e-6.
     pub constraint_tolerance: f64,
@@ -183,6 +188,7 @@ impl Default for SlqSettings {
         Self {
             max_iterations: 50,
             cost_tolerance: 1e-6,
+            stall_tolerance: 1e-4,
             constraint_tolerance: 1e-6,
             constraint_merit_weight: 100.0,
             state_penalty: 10.0,
@@ -250,6 +256,9 @@ impl SlqSettings {
         }
         if !pos(self.cost_tolerance) {
             return Err(invalid("cost_tolerance", "must be finite and > 0"));
+        }
+        if !pos(self.stall_tolerance) {
+            return Err(invalid("stall_tolerance", "must be finite and > 0"));
         }
         if !pos(self.constraint_tolerance) {
             return Err(invalid("constraint_tolerance", "must be finite and > 0"));
