@@ -1,0 +1,68 @@
+//! The Riccati right-hand side at HyQ size (24 states, 24 inputs, 14 state-input constraints as
+//! in a trot mode): the hot spot of the backward pass.
+//!
+//! `cargo bench -p ocs-core --bench riccati`
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use nalgebra::{SMatrix, SVector};
+use ocs_core::slq::riccati::{riccati_rhs, ControllerUpdate, ProjectedLq, RiccatiState};
+use ocs_core::LqPoint;
+use std::hint::black_box;
+
+const N: usize = 24;
+
+fn data() -> (ProjectedLq<N, N>, RiccatiState<N>) {
+    // Deterministic, well-conditioned dense data.
+    let f = |i: usize, j: usize, k: f64| ((i * 31 + j * 17) as f64 * k).sin();
+    let mut lq = LqPoint::<N, N>::new(0);
+    lq.flow.a = SMatrix::from_fn(|i, j| 0.1 * f(i, j, 0.3));
+    lq.flow.b = SMatrix::from_fn(|i, j| 0.1 * f(i, j, 0.7));
+    let r = SMatrix::<f64, N, N>::from_fn(|i, j| 0.01 * f(i, j, 0.11));
+    lq.cost.duu = r * r.transpose() + SMatrix::identity();
+    let q = SMatrix::<f64, N, N>::from_fn(|i, j| 0.01 * f(i, j, 0.13));
+    lq.cost.dxx = q * q.transpose() + SMatrix::identity();
+    lq.cost.dx = SVector::from_fn(|i, _| f(i, 1, 0.2));
+    lq.cost.du = SVector::from_fn(|i, _| f(i, 2, 0.2));
+    lq.state_input_eq.count = 14;
+    for i in 0..14 {
+        for j in 0..N {
+            lq.state_input_eq.d[(i, j)] = f(i, j, 0.37) + if i == j { 2.0 } else { 0.0 };
+            lq.state_input_eq.c[(i, j)] = 0.1 * f(i, j, 0.41);
+        }
+        lq.state_input_eq.e[i] = 0.01 * f(i, 3, 0.5);
+    }
+    let mut p = ProjectedLq::default();
+    p.project(&lq, 0.0).unwrap();
+    let s = SMatrix::<f64, N, N>::from_fn(|i, j| 0.01 * f(i, j, 0.19));
+    let v = RiccatiState { s_mat: s * s.transpose() + SMatrix::identity(), s: SVector::from_fn(|i, _| f(i, 4, 0.3)), se: SVector::from_fn(|i, _| f(i, 5, 0.3)), s0: 1.0 };
+    (p, v)
+}
+
+fn bench(c: &mut Criterion) {
+    let (p, v) = data();
+    let mut dy = RiccatiState::default();
+    c.bench_function("riccati_rhs_24x24_trot", |b| {
+        b.iter(|| {
+            riccati_rhs(black_box(&p), black_box(&v), &mut dy);
+            black_box(dy.s0)
+        })
+    });
+    let (a, b2) = (p.clone(), p.clone());
+    let mut interp = ProjectedLq::default();
+    c.bench_function("projected_lq_lerp_24x24", |b| {
+        b.iter(|| {
+            interp.lerp_from(black_box(&a), black_box(&b2), 0.3);
+            black_box(interp.ere)
+        })
+    });
+    let mut up = ControllerUpdate::default();
+    c.bench_function("controller_update_24x24", |b| {
+        b.iter(|| {
+            up.compute(black_box(&p), black_box(&v));
+            black_box(up.l[0])
+        })
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
