@@ -116,3 +116,24 @@ fn lqr_is_solved_in_one_iteration_and_matches_the_hamiltonian_solution() {
     );
     assert!((sol.cost - cost_ref).abs() / cost_ref < 1e-6);
 }
+
+#[test]
+fn fixed_step_rk4_passes_give_the_same_lqr_solution() {
+    let horizon = 3.0;
+    let x0 = SVector::from([1.0, -0.5, 0.3]);
+    let reference = riccati_by_hamiltonian(&lti(), horizon);
+    let cost_ref = 0.5 * x0.dot(&(reference * x0));
+    let mut settings = tight();
+    settings.forward.method = ocs::Method::Rk4;
+    settings.forward.fixed_step = 0.005;
+    settings.backward.method = ocs::Method::Rk4;
+    settings.backward.fixed_step = 0.005;
+    let problem = Problem::new(lti(), ModeSchedule::single(), horizon).unwrap();
+    let mut solver = Slq::new(settings).unwrap();
+    let sol = solver.solve(&problem, 0.0, &x0, None).unwrap();
+    // A 600-step fixed grid: the grid is what the step says, not what a tolerance asks.
+    assert_eq!(sol.trajectory.len(), 601);
+    let rel = (sol.value.hessian[0] - reference).abs().max() / reference.abs().max();
+    assert!(rel < 1e-6, "S(0) relative error {rel:e}");
+    assert!((sol.cost - cost_ref).abs() / cost_ref < 1e-6);
+}
