@@ -11,7 +11,7 @@
 //! These functions are what `#[ocs::system]` generates calls to; they are public so that a
 //! hand-written [`SwitchedSystem`](crate::SwitchedSystem) can use them too. None allocates.
 
-use crate::problem::ConstraintValues;
+use crate::problem::{ConstraintValues, CostQuadratic};
 use crate::Scalar;
 use nalgebra::{SMatrix, SVector};
 use num_dual::{Derivative, DualSVec64, HyperDualSVec64};
@@ -212,6 +212,46 @@ where
         }
     }
     value
+}
+
+/// [`hessian`] of a scalar function of `(x, u)` into the blocks of a [`CostQuadratic`]:
+/// value, `𝐪 = ∂F/∂x`, `𝐫 = ∂F/∂u`, `Q`, `R`, `P = ∂²F/∂x∂u`.
+#[inline]
+pub fn quadratic_into<F, const NX: usize, const NU: usize, const W: usize>(
+    f: &F,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    out: &mut CostQuadratic<NX, NU>,
+) where
+    F: XuFunction<NX, NU>,
+{
+    let CostQuadratic {
+        value,
+        dx,
+        du,
+        dxx,
+        duu,
+        dxu,
+    } = out;
+    *value = hessian::<F, NX, NU, W>(
+        f,
+        x,
+        u,
+        |j, v| {
+            if j < NX {
+                dx[j] = v
+            } else {
+                du[j - NX] = v
+            }
+        },
+        |i, j, v| match (i < NX, j < NX) {
+            (true, true) => dxx[(i, j)] = v,
+            (false, false) => duu[(i - NX, j - NX)] = v,
+            (true, false) => dxu[(i, j - NX)] = v,
+            // The (u, x) block is Pᵀ, written as P.
+            (false, true) => {}
+        },
+    );
 }
 
 /// Gauss-Newton expansion of `½‖r(z)‖²` for a residual with `M` entries: value `½rᵀr`,

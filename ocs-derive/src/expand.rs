@@ -656,17 +656,7 @@ fn generate(
     let flow_methods = quote! {
         #[inline]
         fn flow_costate_quadratic(&self, mode: #core::Mode, t: f64, x: &#x_ty, u: &#u_ty, costate: &#x_ty, out: &mut #core::CostQuadratic<__NX, __NU>) -> bool {
-            let #core::CostQuadratic { value, dx, du, dxx, duu, dxu } = out;
-            *value = #core::ad::hessian::<_, __NX, __NU, __W>(
-                &__Ocs_costate_flow(self, mode, t, costate), x, u,
-                |j, v| if j < __NX { dx[j] = v } else { du[j - __NX] = v },
-                |i, j, v| match (i < __NX, j < __NX) {
-                    (true, true) => dxx[(i, j)] = v,
-                    (false, false) => duu[(i - __NX, j - __NX)] = v,
-                    (true, false) => dxu[(i, j - __NX)] = v,
-                    (false, true) => {}
-                },
-            );
+            #core::ad::quadratic_into::<_, __NX, __NU, __W>(&__Ocs_costate_flow(self, mode, t, costate), x, u, out);
             true
         }
         #[inline]
@@ -723,17 +713,7 @@ fn generate(
             }
             #[inline]
             fn running_cost_quadratic(&self, mode: #core::Mode, t: f64, x: &#x_ty, u: &#u_ty, out: &mut #core::CostQuadratic<__NX, __NU>) {
-                let #core::CostQuadratic { value, dx, du, dxx, duu, dxu } = out;
-                *value = #core::ad::hessian::<_, __NX, __NU, __W>(
-                    &#rc_ad(self, mode, t), x, u,
-                    |j, v| if j < __NX { dx[j] = v } else { du[j - __NX] = v },
-                    |i, j, v| match (i < __NX, j < __NX) {
-                        (true, true) => dxx[(i, j)] = v,
-                        (false, false) => duu[(i - __NX, j - __NX)] = v,
-                        (true, false) => dxu[(i, j - __NX)] = v,
-                        (false, true) => {}
-                    },
-                );
+                #core::ad::quadratic_into::<_, __NX, __NU, __W>(&#rc_ad(self, mode, t), x, u, out);
             }
         },
     };
