@@ -34,7 +34,12 @@ fn data() -> (ProjectedLq<N, N>, RiccatiState<N>) {
     let mut p = ProjectedLq::default();
     p.project(&lq, 0.0).unwrap();
     let s = SMatrix::<f64, N, N>::from_fn(|i, j| 0.01 * f(i, j, 0.19));
-    let v = RiccatiState { s_mat: s * s.transpose() + SMatrix::identity(), s: SVector::from_fn(|i, _| f(i, 4, 0.3)), se: SVector::from_fn(|i, _| f(i, 5, 0.3)), s0: 1.0 };
+    let v = RiccatiState {
+        s_mat: s * s.transpose() + SMatrix::identity(),
+        s: SVector::from_fn(|i, _| f(i, 4, 0.3)),
+        se: SVector::from_fn(|i, _| f(i, 5, 0.3)),
+        s0: 1.0,
+    };
     (p, v)
 }
 

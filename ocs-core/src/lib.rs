@@ -20,7 +20,7 @@ pub use problem::{
 pub use scalar::Scalar;
 pub use slq::{
     BackwardPass, HessianApproximation, InequalityMethod, IterationLog, PartitionSettings, Slq,
-    SlqSettings, Solution, SolverError, Status,
+    SlqSettings, Solution, SolverError, Start, Status,
 };
 pub use trajectory::{Policy, Trajectory, ValueFunction};
 

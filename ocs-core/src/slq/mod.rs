@@ -101,6 +101,20 @@ pub enum SolverError {
     },
 }
 
+/// Where a solve starts.
+pub enum Start<'a, const NX: usize, const NU: usize> {
+    /// Roll out `u = 0`.
+    Zero,
+    /// Roll out a policy, e.g. a previous solution's (warm start).
+    Policy(&'a Policy<NX, NU>),
+    /// Linearise first around the initial state held still with the inputs `u(t, mode)` (an
+    /// operating point, e.g. a legged robot's gravity-compensating contact forces), rather
+    /// than around a rollout. For systems that an open-loop rollout would throw far away
+    /// (a quadruped tips over on two feet): the first line search already rolls out with the
+    /// feedback of the first backward pass. The first LQ model carries the dynamics bias.
+    Operating(&'a (dyn Fn(f64, Mode) -> SVector<f64, NU> + Sync)),
+}
+
 /// How a solve ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Status {
@@ -318,6 +332,24 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
     where
         Sys: SwitchedSystem<NX, NU>,
     {
+        let start = match warm_start {
+            Some(p) if !p.is_empty() => Start::Policy(p),
+            _ => Start::Zero,
+        };
+        self.solve_from(problem, t0, x0, start)
+    }
+
+    /// [`solve`](Self::solve) from any [`Start`].
+    pub fn solve_from<Sys>(
+        &mut self,
+        problem: &Problem<Sys>,
+        t0: f64,
+        x0: &SVector<f64, NX>,
+        warm_start: Start<'_, NX, NU>,
+    ) -> Result<&Solution<NX, NU>, SolverError>
+    where
+        Sys: SwitchedSystem<NX, NU>,
+    {
         // The whole solve runs on the pool, so its parallel loops start from a worker thread
         // (no job is injected from outside per loop).
         let pool = Arc::clone(&self.pool);
@@ -330,7 +362,7 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         problem: &Problem<Sys>,
         t0: f64,
         x0: &SVector<f64, NX>,
-        warm_start: Option<&Policy<NX, NU>>,
+        warm_start: Start<'_, NX, NU>,
     ) -> Result<(), SolverError>
     where
         Sys: SwitchedSystem<NX, NU>,
@@ -404,7 +436,7 @@ fn iterate<Sys, const NX: usize, const NU: usize>(
     settings: &SlqSettings,
     horizon: &Horizon<'_>,
     x0: &SVector<f64, NX>,
-    warm_start: Option<&Policy<NX, NU>>,
+    warm_start: Start<'_, NX, NU>,
     ws: &mut Workspace<NX, NU>,
     sol: &mut Solution<NX, NU>,
     fast: bool,
@@ -412,11 +444,25 @@ fn iterate<Sys, const NX: usize, const NU: usize>(
 where
     Sys: SwitchedSystem<NX, NU>,
 {
-    let control = match warm_start {
-        Some(p) if !p.is_empty() => Control::Policy(p),
-        _ => Control::Zero,
-    };
-    rollout(sys, horizon, x0, &control, settings, &mut ws.nominal)?;
+    let mut operating = false;
+    match warm_start {
+        Start::Zero => rollout(sys, horizon, x0, &Control::Zero, settings, &mut ws.nominal)?,
+        Start::Policy(p) if p.is_empty() => {
+            rollout(sys, horizon, x0, &Control::Zero, settings, &mut ws.nominal)?
+        }
+        Start::Policy(p) => rollout(
+            sys,
+            horizon,
+            x0,
+            &Control::Policy(p),
+            settings,
+            &mut ws.nominal,
+        )?,
+        Start::Operating(u) => {
+            rollout::operating_nominal(sys, horizon, x0, u, settings, &mut ws.nominal)?;
+            operating = true;
+        }
+    }
 
     let mut rho = settings.state_penalty;
     let w_merit = settings.constraint_merit_weight;
@@ -457,6 +503,7 @@ where
                 &ws.nominal.traj,
                 &ws.nominal.projected,
                 costate,
+                operating,
                 rho,
                 &mut ws.lq[..n],
                 &mut ws.proj[..n],
@@ -488,7 +535,12 @@ where
         // --- Line search; after a partitioned backward pass that finds no step, the
         // sequential pass is tried before giving up.
         let clock = Instant::now();
-        let merit0 = ws.nominal.summary.merit(rho, w_merit);
+        // An operating nominal is no rollout: any finite candidate improves on it.
+        let merit0 = if operating {
+            f64::INFINITY
+        } else {
+            ws.nominal.summary.merit(rho, w_merit)
+        };
         let mut predicted = ws.value[0].s0;
         let (mut chosen, mut rollouts) = line_search(
             sys,
@@ -554,6 +606,7 @@ where
         });
         forward_ms = s.seconds * 1e3;
         forward_steps = s.stats.accepted;
+        operating = false;
         let scale = merit.abs().max(1.0);
         if chosen.is_none() {
             let converged = (merit0 - predicted).abs() / scale < settings.stall_tolerance
@@ -732,7 +785,8 @@ where
             }
             let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
             let m = ws.candidates[c].summary.merit(rho, w_merit);
-            let armijo = m <= merit0 - ls.armijo * alpha * descent;
+            // (An infinite merit0, an operating start, accepts any finite candidate.)
+            let armijo = merit0 == f64::INFINITY || m <= merit0 - ls.armijo * alpha * descent;
             let expected = merit0 - (merit0 - predicted) * (2.0 * alpha - alpha * alpha);
             let close = !check_prediction
                 || (m - expected).abs()
@@ -799,6 +853,7 @@ fn lq_step<Sys, const NX: usize, const NU: usize>(
     traj: &Trajectory<NX, NU>,
     projected: &[bool],
     costate: Option<&ValueFunction<NX>>,
+    operating: bool,
     rho: f64,
     lq: &mut [LqPoint<NX, NU>],
     proj: &mut [ProjectedLq<NX, NU>],
@@ -842,16 +897,21 @@ where
                 if k < projected.len() && projected[k] {
                     pj_free.project(lq, rho).map_err(failure)?;
                     *pinned = pin_active_inequalities(lq);
-                    if *pinned > 0 && pj.project(lq, rho).is_ok() {
-                        return Ok(());
+                    if *pinned == 0 || pj.project(lq, rho).is_err() {
+                        // Dependent on the equalities already there: do not pin.
+                        lq.state_input_eq.count -= *pinned;
+                        *pinned = 0;
+                        pj.clone_from(pj_free);
                     }
-                    // Dependent on the equalities already there: do not pin.
-                    lq.state_input_eq.count -= *pinned;
-                    *pinned = 0;
-                    pj.clone_from(pj_free);
-                    return Ok(());
+                } else {
+                    pj.project(lq, rho).map_err(failure)?;
                 }
-                pj.project(lq, rho).map_err(failure)
+                if operating {
+                    // The operating nominal stands still: dx̄/dt = 0, so the bias is f itself.
+                    pj.bias = lq.flow.value;
+                    pj_free.bias = lq.flow.value;
+                }
+                Ok(())
             })
     }
 }

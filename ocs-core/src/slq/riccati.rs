@@ -19,7 +19,11 @@
 //! −ṡ₀ = q + ½ρ‖h‖² − ½ mᵀWm + ½ ẽᵀRẽ − ẽᵀm,   m = 𝐫 + Bᵀ(𝐬 + 𝐬ₑ),
 //! ```
 //!
-//! the scalar being the exact constant of the LQ value function (the paper prints only its
+//! With a nominal that does not satisfy the dynamics (an operating-point start), the LQ dynamics
+//! carry the bias `d = f(x̄, ū) − dx̄/dt`: `δẋ = Aδx + Bδu + d`, which adds `S d` to `−ṡ` and
+//! `(𝐬 + 𝐬ₑ)ᵀd` to `−ṡ₀` (zero along a rollout).
+//!
+//! The scalar is the exact constant of the LQ value function (the paper prints only its
 //! leading terms). Its first part, `∫ q + ½ρ‖h‖²`, is the nominal cost-to-go: the solver takes
 //! it from the rollout's own quadrature rather than from the LQ data interpolated linearly
 //! between grid points (which on a 0.05 s grid misjudges it by percents), so the backward pass
@@ -56,6 +60,8 @@ pub struct ProjectedLq<const NX: usize, const NU: usize> {
     pub cre: SVector<f64, NX>,
     /// `ẽᵀRẽ`.
     pub ere: f64,
+    /// Dynamics bias `d = f(x̄, ū) − dx̄/dt` (zero along a rollout).
+    pub bias: SVector<f64, NX>,
 }
 
 impl<const NX: usize, const NU: usize> Default for ProjectedLq<NX, NU> {
@@ -72,6 +78,7 @@ impl<const NX: usize, const NU: usize> Default for ProjectedLq<NX, NU> {
             e: SVector::zeros(),
             cre: SVector::zeros(),
             ere: 0.0,
+            bias: SVector::zeros(),
         }
     }
 }
@@ -101,6 +108,7 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
         self.b = *b;
         self.pt = p.transpose();
         self.r = cost.du;
+        self.bias.fill(0.0);
         let nc = lq.state_input_eq.count;
         if nc == 0 {
             self.a = *a;
@@ -170,6 +178,7 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
         self.e = a.e * v + b.e * w;
         self.cre = a.cre * v + b.cre * w;
         self.ere = a.ere * v + b.ere * w;
+        self.bias = a.bias * v + b.bias * w;
     }
 }
 
@@ -267,11 +276,11 @@ pub fn riccati_rhs<const NX: usize, const NU: usize>(
     dy.s_mat = m_mat.tr_mul(&wm) - at_s - at_s.transpose() - p.q;
     let m = p.r + p.b.tr_mul(&y.s);
     let me = p.b.tr_mul(&y.se);
-    dy.s = wm.tr_mul(&m) - p.a.tr_mul(&y.s) - p.qv;
+    dy.s = wm.tr_mul(&m) - p.a.tr_mul(&y.s) - p.qv - y.s_mat * p.bias;
     dy.se = wm.tr_mul(&me) + m_mat.tr_mul(&p.e) - p.a.tr_mul(&y.se) - p.cre;
     let mt = m + me;
     // Without the nominal cost-to-go, which the solver adds from the rollout (module docs).
-    dy.s0 = 0.5 * mt.dot(&(p.w * mt)) - 0.5 * p.ere + p.e.dot(&mt);
+    dy.s0 = 0.5 * mt.dot(&(p.w * mt)) - 0.5 * p.ere + p.e.dot(&mt) - (y.s + y.se).dot(&p.bias);
 }
 
 /// Controller update at one point: feedback `L`, feedforward increment `l` and constraint

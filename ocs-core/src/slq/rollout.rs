@@ -357,6 +357,102 @@ where
     Ok(())
 }
 
+/// A nominal that holds `x0` with the inputs `input(t, mode)`, on a uniform grid of at most
+/// `forward.max_step` per segment, without integrating the dynamics (an operating-point
+/// start: the first LQ model then carries the dynamics bias `f(x0, ū)`).
+pub(crate) fn operating_nominal<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    horizon: &Horizon<'_>,
+    x0: &SVector<f64, NX>,
+    input: &(dyn Fn(f64, Mode) -> SVector<f64, NU> + Sync),
+    settings: &SlqSettings,
+    ro: &mut Rollout<NX, NU>,
+) -> Result<(), SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let Rollout {
+        traj,
+        cum_running,
+        cum_ise2,
+        projected,
+        segment_starts,
+        summary,
+        h,
+        ..
+    } = ro;
+    traj.clear();
+    cum_running.clear();
+    cum_ise2.clear();
+    projected.clear();
+    segment_starts.clear();
+    let mut g1 = SVector::<f64, NU>::zeros();
+    let mut g2 = SVector::<f64, NX>::zeros();
+    let barrier = match settings.inequality {
+        InequalityMethod::RelaxedBarrier { mu, delta } => Some((mu, delta)),
+        InequalityMethod::Projection { .. } => None,
+    };
+    let (mut running, mut ise1, mut ise2, mut terminal) = (0.0, 0.0, 0.0, 0.0);
+    let mut previous: Option<(f64, f64, f64, f64)> = None;
+    let n_segments = horizon.breaks.len() + 1;
+    for seg in 0..n_segments {
+        let a = if seg == 0 {
+            horizon.t0
+        } else {
+            horizon.breaks[seg - 1].0
+        };
+        let (b, switch_at_end) = if seg + 1 == n_segments {
+            (horizon.tf, true)
+        } else {
+            horizon.breaks[seg]
+        };
+        let mode = horizon.schedule.mode_at(a);
+        segment_starts.push(traj.len());
+        let steps = ((b - a) / settings.forward.max_step).ceil().max(1.0) as usize;
+        for i in 0..=steps {
+            let t = if i == steps {
+                b
+            } else {
+                a + (b - a) * i as f64 / steps as f64
+            };
+            let u = input(t, mode);
+            let l = sys.running_cost(mode, t, x0, &u);
+            let n1 = sys.state_input_equality(mode, t, x0, &u, &mut g1)?;
+            let n2 = sys.state_equality(mode, t, x0, &mut g2)?;
+            let mut bar = 0.0;
+            if let Some((mu, delta)) = barrier {
+                let n = sys.inequality(mode, t, x0, &u, h)?;
+                for j in 0..n {
+                    bar += mu * relaxed_barrier(h[j], delta).0;
+                }
+            }
+            let (e1, e2) = (g1.rows(0, n1).norm_squared(), g2.rows(0, n2).norm_squared());
+            if let Some((tp, lp, e1p, e2p)) = previous.filter(|_| i > 0) {
+                let dt = t - tp;
+                running += 0.5 * dt * (lp + l + bar);
+                ise1 += 0.5 * dt * (e1p + e1);
+                ise2 += 0.5 * dt * (e2p + e2);
+            }
+            previous = Some((t, l + bar, e1, e2));
+            traj.push(t, *x0, u, mode, i == steps && switch_at_end);
+            cum_running.push(running);
+            cum_ise2.push(ise2);
+            projected.push(false);
+        }
+        if switch_at_end {
+            terminal += sys.terminal_cost(mode, b, x0);
+        }
+    }
+    *summary = RolloutSummary {
+        cost: running + terminal,
+        barrier: 0.0,
+        ise1,
+        ise2,
+        ..Default::default()
+    };
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::relaxed_barrier;
