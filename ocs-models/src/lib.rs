@@ -1,6 +1,7 @@
-//! Ready switched systems for ocs, all defined with the `#[system]` macro:
-//! [`cartpole`] (OCS2's swing-up), [`switched_linear`] (a solver test system) and
-//! [`legged`] (quadrupeds, HyQ first).
+//! Ready switched systems for ocs: [`cartpole`] (OCS2's swing-up) and [`switched_linear`] (a
+//! solver test system), defined with the `#[system]` macro, and [`legged`] (quadrupeds from
+//! their URDF, HyQ first), whose fast model is hand-written and checked against a macro-defined
+//! reference.
 #![warn(missing_docs)]
 
 pub mod cartpole;

@@ -1,0 +1,825 @@
+//! Gaits as data: contact flags, periodic phase cycles, and gait schedules that expand into the
+//! [`ModeSchedule`] of an optimal control problem.
+//!
+//! # Modes
+//! A mode of the legged models is the set of feet in contact: [`Mode`]`(bits)` with bit `i` set
+//! when leg `i` is in contact, legs ordered LF (bit 0), RF (bit 1), LH (bit 2), RH (bit 3)
+//! ([`Leg::index`]). So `Mode(15)` is four-leg stance, `Mode(0b1001) = Mode(9)` the trot phase
+//! with LF and RH on the ground, `Mode(0b0110) = Mode(6)` the other trot phase, `Mode(0)`
+//! flight. Bits above bit 3 are ignored. [`ContactFlags`] converts both ways.
+//!
+//! # Gaits
+//! A [`Gait`] is a cycle of phases `(contact flags, duration)`, repeated forever. A
+//! [`GaitSchedule`] places gaits on the time axis: a list of segments `(start_k, gait_k)` with
+//! strictly increasing starts. Segment `k` runs its gait from phase 0 at `start_k` until
+//! `start_{k+1}` (cutting the last cycle short there); the first segment also extends
+//! periodically to `−∞`, the last to `+∞`, so every time has a phase. A phase offset is a start
+//! time: a gait at fraction `φ` of its cycle at time `t` starts at `t − φ T`.
+//!
+//! At a phase boundary the new phase is active (right-continuous), as in [`ModeSchedule`].
+//! [`GaitSchedule::mode_schedule`] expands the phases overlapping a window `[t0, tf]` into
+//! modes and switching times: the first mode is the one active at `t0` (its phase may have
+//! started before `t0`), switching times are the phase boundaries strictly inside `(t0, tf)`,
+//! and consecutive phases with equal contact flags merge into one mode. Boundaries within
+//! `1e-9·max(1, |t|)` of `t0` or `tf` count as the window's ends, so that a window from or to
+//! a computed switching time (`0.2 + 0.4` is not `0.6`) has no sliver intervals.
+//!
+//! The model looks up each swing leg's current swing interval (lift-off and touch-down times)
+//! with [`GaitSchedule::swing_interval`]; an interval may span several phases and segments.
+//!
+//! Gaits load from TOML, e.g. the trot shipped in `data/hyq/gaits/trot.toml`:
+//!
+//! ```toml
+//! [[phases]]
+//! contacts = ["lf", "rh"]
+//! duration = 0.4
+//!
+//! [[phases]]
+//! contacts = ["rf", "lh"]
+//! duration = 0.4
+//! ```
+
+use super::kinematics::Leg;
+use ocs_core::{Mode, ModeSchedule, ScheduleError};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+/// Why a gait or gait schedule was rejected.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum GaitError {
+    /// A gait needs at least one phase.
+    #[error("a gait needs at least one phase")]
+    NoPhases,
+    /// A phase duration is not finite and positive.
+    #[error("phase {index} has duration {duration}; durations must be finite and positive")]
+    InvalidDuration {
+        /// Index of the phase in its gait.
+        index: usize,
+        /// The duration given.
+        duration: f64,
+    },
+    /// A leg is listed twice in one phase's contacts.
+    #[error("leg {0} is listed twice in one phase's contacts")]
+    DuplicateLeg(Leg),
+    /// A gait segment starts at a non-finite time.
+    #[error("gait segment {index} starts at {start}; start times must be finite")]
+    NonFiniteStart {
+        /// Index of the segment.
+        index: usize,
+        /// Its start time.
+        start: f64,
+    },
+    /// Gait segments must start at strictly increasing times.
+    #[error("gait segment {index} starts at {start}, not after the previous one at {previous}")]
+    StartNotIncreasing {
+        /// Index of the segment.
+        index: usize,
+        /// Its start time.
+        start: f64,
+        /// Start of the segment before it.
+        previous: f64,
+    },
+    /// The TOML text does not describe a gait.
+    #[error("gait TOML: {0}")]
+    Toml(String),
+    /// A gait file could not be read.
+    #[error("cannot read gait file {path}: {message}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        message: String,
+    },
+}
+
+/// Which feet are in contact, LF, RF, LH, RH; the meaning of a [`Mode`] (bit `i` = leg `i`).
+///
+/// In TOML a list of the legs in contact, e.g. `["lf", "rh"]` (`[]` is flight).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(try_from = "Vec<LegName>", into = "Vec<LegName>")]
+pub struct ContactFlags(pub [bool; 4]);
+
+impl ContactFlags {
+    /// All four feet in contact (`Mode(15)`).
+    pub const STANCE: Self = Self([true; 4]);
+    /// No foot in contact (`Mode(0)`).
+    pub const FLIGHT: Self = Self([false; 4]);
+
+    /// Flags with exactly the given legs in contact.
+    pub fn from_legs(legs: &[Leg]) -> Self {
+        let mut f = [false; 4];
+        for leg in legs {
+            f[leg.index()] = true;
+        }
+        Self(f)
+    }
+
+    /// The flags of a mode: bit `i` of `mode.0` is leg `i` (higher bits ignored).
+    pub const fn from_mode(mode: Mode) -> Self {
+        let b = mode.0;
+        Self([b & 1 != 0, b & 2 != 0, b & 4 != 0, b & 8 != 0])
+    }
+
+    /// The mode: `Σ_i 2^i [leg i in contact]`.
+    pub const fn mode(self) -> Mode {
+        let f = self.0;
+        Mode(f[0] as u32 | (f[1] as u32) << 1 | (f[2] as u32) << 2 | (f[3] as u32) << 3)
+    }
+
+    /// Whether leg `leg` is in contact.
+    pub const fn in_contact(self, leg: Leg) -> bool {
+        self.0[leg.index()]
+    }
+
+    /// Number of feet in contact.
+    pub fn stance_count(self) -> usize {
+        self.0.iter().filter(|&&c| c).count()
+    }
+
+    /// The legs in contact, in leg order.
+    pub fn stance_legs(self) -> impl Iterator<Item = Leg> {
+        Leg::ALL.into_iter().filter(move |l| self.in_contact(*l))
+    }
+}
+
+impl From<Mode> for ContactFlags {
+    fn from(mode: Mode) -> Self {
+        Self::from_mode(mode)
+    }
+}
+
+impl From<ContactFlags> for Mode {
+    fn from(flags: ContactFlags) -> Self {
+        flags.mode()
+    }
+}
+
+/// A leg's name in gait files.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum LegName {
+    Lf,
+    Rf,
+    Lh,
+    Rh,
+}
+
+impl LegName {
+    fn leg(self) -> Leg {
+        match self {
+            LegName::Lf => Leg::Lf,
+            LegName::Rf => Leg::Rf,
+            LegName::Lh => Leg::Lh,
+            LegName::Rh => Leg::Rh,
+        }
+    }
+}
+
+impl TryFrom<Vec<LegName>> for ContactFlags {
+    type Error = GaitError;
+    fn try_from(names: Vec<LegName>) -> Result<Self, GaitError> {
+        let mut f = [false; 4];
+        for n in names {
+            let leg = n.leg();
+            if f[leg.index()] {
+                return Err(GaitError::DuplicateLeg(leg));
+            }
+            f[leg.index()] = true;
+        }
+        Ok(Self(f))
+    }
+}
+
+impl From<ContactFlags> for Vec<LegName> {
+    fn from(c: ContactFlags) -> Self {
+        [LegName::Lf, LegName::Rf, LegName::Lh, LegName::Rh]
+            .into_iter()
+            .zip(c.0)
+            .filter_map(|(n, on)| on.then_some(n))
+            .collect()
+    }
+}
+
+/// One phase of a gait: which feet are in contact, and for how long.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GaitPhase {
+    /// Feet in contact during the phase.
+    pub contacts: ContactFlags,
+    /// Duration \[s\], finite and positive.
+    pub duration: f64,
+}
+
+impl GaitPhase {
+    /// A phase with the given legs in contact.
+    pub fn new(stance_legs: &[Leg], duration: f64) -> Self {
+        Self {
+            contacts: ContactFlags::from_legs(stance_legs),
+            duration,
+        }
+    }
+}
+
+/// The file form of a gait.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GaitFile {
+    phases: Vec<GaitPhase>,
+}
+
+/// A periodic gait: a cycle of phases repeated forever (see the [module docs](self)).
+///
+/// Validated on construction and on deserialisation: at least one phase, every duration finite
+/// and positive.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "GaitFile", into = "GaitFile")]
+pub struct Gait {
+    phases: Vec<GaitPhase>,
+    /// `ends[j] = Σ_{i ≤ j} duration_i`: end of phase `j` relative to the cycle start.
+    ends: Vec<f64>,
+}
+
+impl TryFrom<GaitFile> for Gait {
+    type Error = GaitError;
+    fn try_from(f: GaitFile) -> Result<Self, GaitError> {
+        Gait::new(f.phases)
+    }
+}
+
+impl From<Gait> for GaitFile {
+    fn from(g: Gait) -> Self {
+        GaitFile { phases: g.phases }
+    }
+}
+
+use Leg::{Lf, Lh, Rf, Rh};
+
+impl Gait {
+    /// Validates and builds a gait from its phases.
+    pub fn new(phases: Vec<GaitPhase>) -> Result<Self, GaitError> {
+        if phases.is_empty() {
+            return Err(GaitError::NoPhases);
+        }
+        let mut ends = Vec::with_capacity(phases.len());
+        let mut acc = 0.0;
+        for (index, p) in phases.iter().enumerate() {
+            if !(p.duration.is_finite() && p.duration > 0.0) {
+                return Err(GaitError::InvalidDuration {
+                    index,
+                    duration: p.duration,
+                });
+            }
+            acc += p.duration;
+            ends.push(acc);
+        }
+        Ok(Self { phases, ends })
+    }
+
+    /// Builds a built-in gait from phases known to be valid.
+    fn builtin(phases: &[(&[Leg], f64)]) -> Self {
+        let phases = phases.iter().map(|(l, d)| GaitPhase::new(l, *d)).collect();
+        // The built-in phase lists are non-empty with positive durations (unit tested).
+        Self::new(phases).unwrap_or_else(|_| unreachable!("built-in gaits are valid"))
+    }
+
+    /// Four-leg stance: one phase of 0.4 s (the cycle length only matters for
+    /// [`GaitSchedule::phase_end_after`]). `data/hyq/gaits/stance.toml`.
+    pub fn stance() -> Self {
+        Self::builtin(&[(&[Lf, Rf, Lh, Rh], 0.4)])
+    }
+
+    /// Trot: diagonal pairs LF-RH and RF-LH in contact in turn, 0.4 s each (the paper,
+    /// section IV-A). `data/hyq/gaits/trot.toml`.
+    pub fn trot() -> Self {
+        Self::builtin(&[(&[Lf, Rh], 0.4), (&[Rf, Lh], 0.4)])
+    }
+
+    /// Standing trot: the trot with short four-leg stance phases between the diagonal pairs:
+    /// LF-RH 0.25 s, stance 0.05 s, RF-LH 0.25 s, stance 0.05 s (OCS2's `standing_trot`).
+    /// `data/hyq/gaits/standing_trot.toml`.
+    pub fn standing_trot() -> Self {
+        Self::builtin(&[
+            (&[Lf, Rh], 0.25),
+            (&[Lf, Rf, Lh, Rh], 0.05),
+            (&[Rf, Lh], 0.25),
+            (&[Lf, Rf, Lh, Rh], 0.05),
+        ])
+    }
+
+    /// Pace: the lateral pairs LF-LH and RF-RH in contact in turn, 0.3 s each.
+    /// `data/hyq/gaits/pace.toml`.
+    pub fn pace() -> Self {
+        Self::builtin(&[(&[Lf, Lh], 0.3), (&[Rf, Rh], 0.3)])
+    }
+
+    /// Bound: the front pair LF-RF and the hind pair LH-RH in contact in turn, 0.3 s each.
+    /// `data/hyq/gaits/bound.toml`.
+    pub fn bound() -> Self {
+        Self::builtin(&[(&[Lf, Rf], 0.3), (&[Lh, Rh], 0.3)])
+    }
+
+    /// Static walk: one leg swings at a time, in the order LH, LF, RH, RF, 0.3 s each, three
+    /// feet always on the ground (OCS2's `static_walk`). `data/hyq/gaits/static_walk.toml`.
+    pub fn static_walk() -> Self {
+        Self::builtin(&[
+            (&[Lf, Rf, Rh], 0.3),
+            (&[Rf, Lh, Rh], 0.3),
+            (&[Lf, Rf, Lh], 0.3),
+            (&[Lf, Lh, Rh], 0.3),
+        ])
+    }
+
+    /// The phases of one cycle.
+    pub fn phases(&self) -> &[GaitPhase] {
+        &self.phases
+    }
+
+    /// Cycle duration `T = Σ durations` \[s\].
+    pub fn cycle_duration(&self) -> f64 {
+        self.ends[self.ends.len() - 1]
+    }
+
+    /// Parses a gait from TOML (`[[phases]]` tables with `contacts` and `duration`).
+    pub fn from_toml_str(text: &str) -> Result<Self, GaitError> {
+        toml::from_str(text).map_err(|e| GaitError::Toml(e.to_string()))
+    }
+
+    /// Reads a gait TOML file.
+    pub fn from_toml_file(path: impl AsRef<Path>) -> Result<Self, GaitError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| GaitError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_toml_str(&text)
+    }
+
+    /// The gait as TOML text (parses back to an equal gait).
+    pub fn to_toml_string(&self) -> String {
+        // Serialising plain tables of strings and floats cannot fail.
+        toml::to_string(self).unwrap_or_else(|e| unreachable!("gait serialises: {e}"))
+    }
+
+    /// Start of phase `j` relative to the cycle start.
+    fn phase_start(&self, j: usize) -> f64 {
+        if j == 0 {
+            0.0
+        } else {
+            self.ends[j - 1]
+        }
+    }
+}
+
+/// A gait placed on the time axis from `start` on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GaitSegment {
+    /// Time at which phase 0 of the gait's first cycle begins \[s\].
+    pub start: f64,
+    /// The gait.
+    pub gait: Gait,
+}
+
+/// The file form of a gait schedule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GaitScheduleFile {
+    segments: Vec<GaitSegment>,
+}
+
+/// Gaits on the time axis: segments `(start_k, gait_k)` (see the [module docs](self)).
+///
+/// Plain data; the legged models hold one in an `Arc` and the MPC replaces it every cycle.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "GaitScheduleFile", into = "GaitScheduleFile")]
+pub struct GaitSchedule {
+    segments: Vec<GaitSegment>,
+}
+
+impl TryFrom<GaitScheduleFile> for GaitSchedule {
+    type Error = GaitError;
+    fn try_from(f: GaitScheduleFile) -> Result<Self, GaitError> {
+        GaitSchedule::new(f.segments)
+    }
+}
+
+impl From<GaitSchedule> for GaitScheduleFile {
+    fn from(s: GaitSchedule) -> Self {
+        GaitScheduleFile {
+            segments: s.segments,
+        }
+    }
+}
+
+/// The phase active at a time: its contact flags and its (possibly cut) time span.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActivePhase {
+    /// Feet in contact.
+    pub contacts: ContactFlags,
+    /// Start of the phase \[s\].
+    pub start: f64,
+    /// End of the phase \[s\].
+    pub end: f64,
+}
+
+/// A phase on the time axis: phase `index` of cycle `cycle` of segment `seg`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Cursor {
+    seg: usize,
+    cycle: i64,
+    index: usize,
+}
+
+impl Default for GaitSchedule {
+    /// Four-leg stance for all time.
+    fn default() -> Self {
+        Self {
+            segments: vec![GaitSegment {
+                start: 0.0,
+                gait: Gait::stance(),
+            }],
+        }
+    }
+}
+
+impl GaitSchedule {
+    /// Validates and builds a schedule: at least one segment, finite strictly increasing
+    /// starts.
+    pub fn new(segments: Vec<GaitSegment>) -> Result<Self, GaitError> {
+        if segments.is_empty() {
+            return Err(GaitError::NoPhases);
+        }
+        for (index, s) in segments.iter().enumerate() {
+            if !s.start.is_finite() {
+                return Err(GaitError::NonFiniteStart {
+                    index,
+                    start: s.start,
+                });
+            }
+            if index > 0 && s.start <= segments[index - 1].start {
+                return Err(GaitError::StartNotIncreasing {
+                    index,
+                    start: s.start,
+                    previous: segments[index - 1].start,
+                });
+            }
+        }
+        Ok(Self { segments })
+    }
+
+    /// One gait for all time, with phase 0 of a cycle starting at `start` (and every cycle
+    /// duration before and after it).
+    pub fn periodic(gait: Gait, start: f64) -> Result<Self, GaitError> {
+        Self::new(vec![GaitSegment { start, gait }])
+    }
+
+    /// One gait for all time, at fraction `phase ∈ [0, 1)` of its cycle at time `t`: the
+    /// [`periodic`](Self::periodic) schedule starting at `t − phase · T`.
+    pub fn periodic_at_phase(gait: Gait, t: f64, phase: f64) -> Result<Self, GaitError> {
+        let start = t - phase * gait.cycle_duration();
+        Self::periodic(gait, start)
+    }
+
+    /// Appends a segment: `gait` from phase 0 at `start`, cutting the schedule there.
+    pub fn then(mut self, start: f64, gait: Gait) -> Result<Self, GaitError> {
+        self.segments.push(GaitSegment { start, gait });
+        Self::new(self.segments)
+    }
+
+    /// The segments.
+    pub fn segments(&self) -> &[GaitSegment] {
+        &self.segments
+    }
+
+    /// Parses a schedule from TOML (`[[segments]]` tables with `start` and a `gait` holding
+    /// `[[segments.gait.phases]]`).
+    pub fn from_toml_str(text: &str) -> Result<Self, GaitError> {
+        toml::from_str(text).map_err(|e| GaitError::Toml(e.to_string()))
+    }
+
+    /// The schedule as TOML text.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| unreachable!("gait schedule serialises: {e}"))
+    }
+
+    fn seg_begin(&self, s: usize) -> f64 {
+        if s == 0 {
+            f64::NEG_INFINITY
+        } else {
+            self.segments[s].start
+        }
+    }
+
+    fn seg_end(&self, s: usize) -> f64 {
+        self.segments
+            .get(s + 1)
+            .map_or(f64::INFINITY, |next| next.start)
+    }
+
+    fn contacts(&self, c: Cursor) -> ContactFlags {
+        self.segments[c.seg].gait.phases[c.index].contacts
+    }
+
+    /// Time span of a phase, cut to its segment.
+    fn span(&self, c: Cursor) -> (f64, f64) {
+        let seg = &self.segments[c.seg];
+        let period = seg.gait.cycle_duration();
+        let base = seg.start + c.cycle as f64 * period;
+        let start = base + seg.gait.phase_start(c.index);
+        // The end is the next phase's start, computed the same way (exactly contiguous).
+        let end = if c.index + 1 < seg.gait.phases.len() {
+            base + seg.gait.ends[c.index]
+        } else {
+            seg.start + (c.cycle + 1) as f64 * period
+        };
+        (
+            start.max(self.seg_begin(c.seg)),
+            end.min(self.seg_end(c.seg)),
+        )
+    }
+
+    /// The phase of segment `s` containing `t` (`start ≤ t < end`).
+    fn locate_in(&self, s: usize, t: f64) -> Cursor {
+        let seg = &self.segments[s];
+        let period = seg.gait.cycle_duration();
+        let tau = t - seg.start;
+        let cycle = (tau / period).floor();
+        let r = tau - cycle * period;
+        let n = seg.gait.phases.len();
+        let index = seg.gait.ends.partition_point(|&e| e <= r).min(n - 1);
+        Cursor {
+            seg: s,
+            cycle: cycle as i64,
+            index,
+        }
+    }
+
+    /// The phase active at `t` (right-continuous).
+    fn locate(&self, t: f64) -> Cursor {
+        let s = self
+            .segments
+            .partition_point(|g| g.start <= t)
+            .saturating_sub(1);
+        self.locate_in(s, t)
+    }
+
+    fn next(&self, c: Cursor) -> Cursor {
+        let n = self.segments[c.seg].gait.phases.len();
+        let cand = if c.index + 1 < n {
+            Cursor {
+                index: c.index + 1,
+                ..c
+            }
+        } else {
+            Cursor {
+                cycle: c.cycle + 1,
+                index: 0,
+                ..c
+            }
+        };
+        let seg = &self.segments[c.seg];
+        let start = seg.start
+            + cand.cycle as f64 * seg.gait.cycle_duration()
+            + seg.gait.phase_start(cand.index);
+        if start >= self.seg_end(c.seg) {
+            Cursor {
+                seg: c.seg + 1,
+                cycle: 0,
+                index: 0,
+            }
+        } else {
+            cand
+        }
+    }
+
+    fn prev(&self, c: Cursor) -> Cursor {
+        let n = self.segments[c.seg].gait.phases.len();
+        if c.seg > 0 && c.cycle == 0 && c.index == 0 {
+            // The phase of the previous segment that the start of this one cuts.
+            let s = c.seg - 1;
+            let t = self.segments[c.seg].start;
+            let mut p = self.locate_in(s, t);
+            if self.span(p).0 >= t {
+                // `t` falls on a phase boundary of segment `s`: take the phase ending there.
+                p = if p.index > 0 {
+                    Cursor {
+                        index: p.index - 1,
+                        ..p
+                    }
+                } else {
+                    Cursor {
+                        cycle: p.cycle - 1,
+                        index: self.segments[s].gait.phases.len() - 1,
+                        ..p
+                    }
+                };
+            }
+            return p;
+        }
+        if c.index > 0 {
+            Cursor {
+                index: c.index - 1,
+                ..c
+            }
+        } else {
+            Cursor {
+                cycle: c.cycle - 1,
+                index: n - 1,
+                ..c
+            }
+        }
+    }
+
+    /// [`locate`](Self::locate), taking a boundary within rounding of `t` (`1e-9·max(1, |t|)`)
+    /// as passed, so that windows starting at a computed switching time do not begin with a
+    /// sliver of the previous phase.
+    fn locate_snapped(&self, t: f64) -> Cursor {
+        let c = self.locate(t);
+        if self.span(c).1 - t <= snap_tolerance(t) {
+            self.next(c)
+        } else {
+            c
+        }
+    }
+
+    /// The phase active at `t` (right-continuous: at a boundary, the phase starting there).
+    pub fn phase_at(&self, t: f64) -> ActivePhase {
+        let c = self.locate(t);
+        let (start, end) = self.span(c);
+        ActivePhase {
+            contacts: self.contacts(c),
+            start,
+            end,
+        }
+    }
+
+    /// Feet in contact at `t`.
+    pub fn contacts_at(&self, t: f64) -> ContactFlags {
+        self.contacts(self.locate(t))
+    }
+
+    /// The mode active at `t` (see the [module docs](self) for the bits).
+    pub fn mode_at(&self, t: f64) -> Mode {
+        self.contacts_at(t).mode()
+    }
+
+    /// End of the `n`-th phase from `t` on: `n = 1` is the end of the phase active at `t`,
+    /// `n = 2` the end of the next one, and so on (`n = 0` gives `t`). Counts gait phases,
+    /// not merged modes. The MPC of the paper ends its horizon at
+    /// `phase_end_after(t, n + 1)` for `n` complete phases ahead.
+    pub fn phase_end_after(&self, t: f64, n: usize) -> f64 {
+        if n == 0 {
+            return t;
+        }
+        let mut c = self.locate_snapped(t);
+        for _ in 1..n {
+            c = self.next(c);
+        }
+        self.span(c).1
+    }
+
+    /// The modes and switching times on `[t0, tf]` (see the [module docs](self)): the mode at
+    /// `t0` first, then every change of contact flags strictly inside `(t0, tf)`.
+    /// Fails (with [`ScheduleError::NonFinite`]) for a non-finite window.
+    pub fn mode_schedule(&self, t0: f64, tf: f64) -> Result<ModeSchedule, ScheduleError> {
+        for (index, time) in [(0, t0), (1, tf)] {
+            if !time.is_finite() {
+                return Err(ScheduleError::NonFinite { index, time });
+            }
+        }
+        let mut c = self.locate_snapped(t0);
+        let mut modes = vec![self.contacts(c).mode()];
+        let mut events = Vec::new();
+        if tf > t0 {
+            let end = tf - snap_tolerance(tf);
+            loop {
+                c = self.next(c);
+                let (start, _) = self.span(c);
+                if start >= end {
+                    break;
+                }
+                let m = self.contacts(c).mode();
+                if Some(&m) != modes.last() && start > t0 {
+                    modes.push(m);
+                    events.push(start);
+                }
+            }
+        }
+        ModeSchedule::new(modes, events)
+    }
+
+    /// Lift-off and touch-down times of the swing of `leg` going on at `t`, or `None` if the
+    /// leg is in contact at `t`.
+    ///
+    /// The interval is closed: at a touch-down time (where the schedule already reports
+    /// contact) the swing that just ended is returned, and within `1e-9·max(1, |t|)` of a
+    /// lift-off the swing about to start, so that a solver evaluating a swing mode at its
+    /// boundaries finds its swing. A leg that never touches down (or never lifted off) gets
+    /// `+∞` (`−∞`).
+    pub fn swing_interval(&self, leg: Leg, t: f64) -> Option<(f64, f64)> {
+        let tol = snap_tolerance(t);
+        let swinging = |c: Cursor| !self.contacts(c).in_contact(leg);
+        let mut c = self.locate(t);
+        if !swinging(c) {
+            let (start, end) = self.span(c);
+            let p = self.prev(c);
+            let n = self.next(c);
+            if t - start <= tol && swinging(p) {
+                c = p;
+            } else if end - t <= tol && swinging(n) {
+                c = n;
+            } else {
+                return None;
+            }
+        }
+        // Every phase of every segment, twice: enough to cross any segment once.
+        let limit = 2 * self
+            .segments
+            .iter()
+            .map(|s| s.gait.phases.len())
+            .sum::<usize>()
+            + 2;
+        let (mut lift_off, mut touch_down) = self.span(c);
+        let mut b = c;
+        let mut found = false;
+        for _ in 0..limit {
+            b = self.prev(b);
+            if !swinging(b) {
+                found = true;
+                break;
+            }
+            lift_off = self.span(b).0;
+        }
+        if !found {
+            lift_off = f64::NEG_INFINITY;
+        }
+        let mut f = c;
+        found = false;
+        for _ in 0..limit {
+            f = self.next(f);
+            if !swinging(f) {
+                found = true;
+                break;
+            }
+            touch_down = self.span(f).1;
+        }
+        if !found {
+            touch_down = f64::INFINITY;
+        }
+        Some((lift_off, touch_down))
+    }
+}
+
+/// Phase boundaries closer than this to a query time count as reached: `1e-9·max(1, |t|)`.
+fn snap_tolerance(t: f64) -> f64 {
+    1e-9 * t.abs().max(1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtin_gaits_are_valid() {
+        for g in [
+            Gait::stance(),
+            Gait::trot(),
+            Gait::standing_trot(),
+            Gait::pace(),
+            Gait::bound(),
+            Gait::static_walk(),
+        ] {
+            assert!(g.cycle_duration() > 0.0);
+            assert_eq!(Gait::new(g.phases().to_vec()).unwrap(), g);
+        }
+    }
+
+    #[test]
+    fn mode_bits() {
+        assert_eq!(ContactFlags::STANCE.mode(), Mode(15));
+        assert_eq!(ContactFlags::from_legs(&[Lf, Rh]).mode(), Mode(9));
+        assert_eq!(ContactFlags::from_legs(&[Rf, Lh]).mode(), Mode(6));
+        for b in 0..16 {
+            assert_eq!(ContactFlags::from_mode(Mode(b)).mode(), Mode(b));
+        }
+    }
+
+    #[test]
+    fn prev_and_next_are_inverse_across_segments() {
+        let s = GaitSchedule::periodic(Gait::trot(), 0.1)
+            .unwrap()
+            .then(1.0, Gait::static_walk())
+            .unwrap()
+            .then(2.05, Gait::standing_trot())
+            .unwrap();
+        let mut c = s.locate(-3.0);
+        for _ in 0..40 {
+            let n = s.next(c);
+            assert_eq!(s.prev(n), c, "{c:?} -> {n:?}");
+            assert_eq!(s.span(c).1, s.span(n).0);
+            assert!(s.span(n).1 > s.span(n).0);
+            c = n;
+        }
+    }
+}
