@@ -6,8 +6,9 @@
 //! points, four equal-time partitions) and a switched linear system with 40 modes over 20 s
 //! (partitions at the switches, 10 modes each with `--partitions 4`). Each configuration runs
 //! `repeats` solves of `iterations` iterations (Gauss-Newton, a fixed iteration count so all
-//! configurations do the same work) and reports the mean backward pass per iteration (the
-//! partitioned iterations only for FastSLQ) and the mean whole iteration.
+//! configurations do the same work) and reports the mean time of the backward pass's Riccati
+//! integration per iteration (the partitioned iterations only for FastSLQ; the controller
+//! update after it is parallel in both solvers and not included) and of the whole iteration.
 
 use clap::Parser;
 use ocs::models::{Cartpole, SwitchedLinear};
@@ -59,12 +60,24 @@ fn time<Sys: SwitchedSystem<NX, NU>, const NX: usize, const NU: usize>(
         let sol = solver.solve(problem, 0.0, x0, None)?;
         for it in &sol.iterations {
             if !fast || it.partitioned {
-                backward += it.backward_ms;
+                backward += it.riccati_ms;
                 nb += 1;
             }
             total += it.lq_ms + it.backward_ms + it.line_search_ms;
             nt += 1;
         }
+    }
+    if fast && threads == 2 {
+        let sol = solver.solution();
+        let p = sol.partition_starts.len();
+        let rows = sol.partition_backward_ms.chunks(p);
+        let mean: Vec<f64> = (0..p)
+            .map(|j| rows.clone().map(|r| r[j]).sum::<f64>() / sol.iterations.len() as f64)
+            .collect();
+        println!(
+            "  FastSLQ, 2 threads: mean Riccati time per partition [ms] {mean:.3?} (starts {:?})",
+            sol.partition_starts
+        );
     }
     Ok(Timing {
         backward_ms: backward / nb.max(1) as f64,
@@ -79,7 +92,7 @@ fn table<Sys: SwitchedSystem<NX, NU>, const NX: usize, const NU: usize>(
     args: &Args,
 ) -> Result<(), Box<dyn Error>> {
     println!("\n{name}");
-    println!("| solver | threads | backward pass [ms] | speed-up vs 1 thread | iteration [ms] | speed-up vs SLQ 1 thread |");
+    println!("| solver | threads | Riccati integration [ms] | speed-up vs 1 thread | iteration [ms] | speed-up vs SLQ 1 thread |");
     println!("|---|---|---|---|---|---|");
     let base = time(problem, x0, false, 1, args)?;
     for fast in [false, true] {

@@ -168,6 +168,9 @@ pub struct IterationLog {
     pub lq_ms: f64,
     /// Backward pass and controller update [ms].
     pub backward_ms: f64,
+    /// Of that, the integration of the Riccati-like equations [ms] (the part FastSLQ runs in
+    /// parallel; with a sequential fallback, the partitioned attempt's time).
+    pub riccati_ms: f64,
     /// Line search [ms].
     pub line_search_ms: f64,
 }
@@ -528,6 +531,7 @@ where
                 Err(e) => return Err(e),
             }
         };
+        let riccati_ms = backward_ms;
         let clock = Instant::now();
         controller_update(ws, n);
         backward_ms += clock.elapsed().as_secs_f64() * 1e3;
@@ -602,6 +606,7 @@ where
             forward_ms,
             lq_ms,
             backward_ms,
+            riccati_ms,
             line_search_ms,
         });
         forward_ms = s.seconds * 1e3;
