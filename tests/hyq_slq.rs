@@ -17,13 +17,14 @@ fn solve_trot(settings: SlqSettings) -> (Hyq, Solution<HYQ_NX, HYQ_NU>) {
         .clone();
     for it in &sol.iterations {
         println!(
-            "{:3} cost {:.6} merit {:.6} ise {:.2e} alpha {:.4} points {} ms {:.1}/{:.1}/{:.1}",
+            "{:3} cost {:.6} merit {:.6} ise {:.2e} alpha {:.4} points {} backward steps {} ms {:.1}/{:.1}/{:.1}",
             it.iteration,
             it.cost,
             it.merit,
             it.ise_state_input,
             it.alpha,
             it.grid_points,
+            it.backward_steps,
             it.lq_ms,
             it.backward_ms,
             it.line_search_ms

@@ -170,6 +170,35 @@ pub fn scaled_error_slice(e: &[f64], a: &[f64], b: &[f64], atol: f64, rtol: f64)
         .sum()
 }
 
+/// One accepted step, from `(t0, y0)` with derivative `f0` to `(t1, y1)` with `f1`.
+pub struct Step<'a, Y> {
+    /// Start time.
+    pub t0: f64,
+    /// Start state.
+    pub y0: &'a Y,
+    /// Derivative at the start.
+    pub f0: &'a Y,
+    /// End time.
+    pub t1: f64,
+    /// End state.
+    pub y1: &'a Y,
+    /// Derivative at the end.
+    pub f1: &'a Y,
+}
+
+/// Cubic Hermite interpolation inside a [`Step`] at time `t`, into `out`: third-order accurate,
+/// matching the states and derivatives at both ends.
+pub fn hermite<Y: OdeState>(step: &Step<'_, Y>, t: f64, out: &mut Y) {
+    let h = step.t1 - step.t0;
+    let s = (t - step.t0) / h;
+    let (s2, s3) = (s * s, s * s * s);
+    out.set_zero();
+    out.axpy(2.0 * s3 - 3.0 * s2 + 1.0, step.y0);
+    out.axpy(h * (s3 - 2.0 * s2 + s), step.f0);
+    out.axpy(-2.0 * s3 + 3.0 * s2, step.y1);
+    out.axpy(h * (s3 - s2), step.f1);
+}
+
 /// Counts of one integration call.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct IntegrationStats {
@@ -257,7 +286,77 @@ impl<Y: OdeState> Integrator<Y> {
         }
         match self.settings.method {
             Method::Rk4 => self.fixed(rhs, t0, y, t1, &mut on_step, &mut stats)?,
+            Method::DormandPrince54 => self.adaptive(
+                rhs,
+                t0,
+                y,
+                t1,
+                &mut |s: Step<'_, Y>| on_step(s.t1, s.y1),
+                &mut stats,
+            )?,
+        }
+        Ok(stats)
+    }
+
+    /// Like [`integrate`](Self::integrate) with the adaptive method, but reports each
+    /// accepted step with its start and end states and derivatives, for dense output
+    /// ([`hermite`]) between the steps. With the fixed-step method it falls back to
+    /// [`integrate`](Self::integrate)'s steps and evaluates the end derivative once more.
+    pub fn integrate_dense<E, F, C>(
+        &mut self,
+        rhs: &mut F,
+        t0: f64,
+        y: &mut Y,
+        t1: f64,
+        mut on_step: C,
+    ) -> Result<IntegrationStats, E>
+    where
+        E: From<IntegratorError>,
+        F: FnMut(f64, &Y, &mut Y) -> Result<(), E>,
+        C: FnMut(Step<'_, Y>) -> Result<(), E>,
+    {
+        let mut stats = IntegrationStats::default();
+        if t1 == t0 {
+            return Ok(stats);
+        }
+        if !y.is_finite() {
+            return Err(IntegratorError::NonFiniteState { t: t0 }.into());
+        }
+        match self.settings.method {
             Method::DormandPrince54 => self.adaptive(rhs, t0, y, t1, &mut on_step, &mut stats)?,
+            Method::Rk4 => {
+                // Fixed steps, one call each, with the end derivative evaluated once more.
+                let mut prev_t = t0;
+                let mut prev_y = y.clone();
+                let mut prev_f = y.clone();
+                let mut f = y.clone();
+                rhs(t0, y, &mut prev_f)?;
+                stats.evaluations += 1;
+                let span = t1 - t0;
+                let n = (span.abs() / self.settings.fixed_step).ceil().max(1.0) as usize;
+                for i in 0..n {
+                    let ta = t0 + span * i as f64 / n as f64;
+                    let tb = if i + 1 == n {
+                        t1
+                    } else {
+                        t0 + span * (i + 1) as f64 / n as f64
+                    };
+                    self.fixed(rhs, ta, y, tb, &mut |_, _| Ok(()), &mut stats)?;
+                    rhs(tb, y, &mut f)?;
+                    stats.evaluations += 1;
+                    on_step(Step {
+                        t0: prev_t,
+                        y0: &prev_y,
+                        f0: &prev_f,
+                        t1: tb,
+                        y1: y,
+                        f1: &f,
+                    })?;
+                    prev_t = tb;
+                    prev_y.copy_from(y);
+                    prev_f.copy_from(&f);
+                }
+            }
         }
         Ok(stats)
     }
@@ -330,7 +429,7 @@ impl<Y: OdeState> Integrator<Y> {
     where
         E: From<IntegratorError>,
         F: FnMut(f64, &Y, &mut Y) -> Result<(), E>,
-        C: FnMut(f64, &Y) -> Result<(), E>,
+        C: FnMut(Step<'_, Y>) -> Result<(), E>,
     {
         let s = &self.settings;
         let (atol, rtol, max_step, min_step) = (s.abs_tol, s.rel_tol, s.max_step, s.min_step);
@@ -403,11 +502,19 @@ impl<Y: OdeState> Integrator<Y> {
                 (0.9 * err.powf(-0.2)).clamp(0.2, 5.0)
             };
             if err <= 1.0 {
-                t = if last { t1 } else { t + hs };
+                let t_new = if last { t1 } else { t + hs };
+                on_step(Step {
+                    t0: t,
+                    y0: y,
+                    f0: &self.k[0],
+                    t1: t_new,
+                    y1: &self.y_new,
+                    f1: &self.k[6],
+                })?;
+                t = t_new;
                 y.copy_from(&self.y_new);
                 self.k.swap(0, 6);
                 stats.accepted += 1;
-                on_step(t, y)?;
                 if last {
                     self.h_hint = h_step.max(h.min(max_step));
                     return Ok(());

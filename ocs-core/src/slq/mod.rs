@@ -27,7 +27,7 @@ pub use settings::{
 };
 
 use crate::fastslq::{self, Partition};
-use crate::integrate::{IntegrationStats, Integrator, IntegratorError};
+use crate::integrate::{hermite, IntegrationStats, Integrator, IntegratorError, Step};
 use crate::problem::{
     CostQuadratic, LqPoint, Mode, ModelError, Problem, SwitchedSystem, TerminalQuadratic,
 };
@@ -1045,36 +1045,85 @@ where
     if traj.mode_ends[hi] {
         add_terminal(&mut value[hi - lo], hi, term);
     }
-    for k in (lo..hi).rev() {
-        let (head, tail) = value.split_at_mut(k - lo + 1);
-        let y = &mut head[k - lo];
-        y.copy_from(&tail[0]);
-        let (ta, tb) = (traj.times[k], traj.times[k + 1]);
-        if tb - ta > 1e-14 {
-            let (pa, pb) = (&proj[k], &proj[k + 1]);
-            let mut rhs = |t: f64,
-                           y: &RiccatiState<NX>,
-                           dy: &mut RiccatiState<NX>|
-             -> Result<(), IntegratorError> {
-                interp.lerp_from(pa, pb, (t - ta) / (tb - ta));
-                riccati_rhs(interp, y, dy);
-                Ok(())
-            };
-            stats += integ
-                .integrate(&mut rhs, tb, y, ta, |_, _| Ok(()))
-                .map_err(|e| match e {
-                    IntegratorError::NonFiniteState { t } => {
-                        SolverError::NonFiniteValueFunction { t }
+    let times = &traj.times;
+    let mut k = hi;
+    while k > lo {
+        let (head, tail) = value.split_at_mut(k - lo);
+        if times[k] - times[k - 1] <= 1e-14 {
+            // A repeated time: carry the value across, charge a mode's terminal cost.
+            let y = &mut head[k - 1 - lo];
+            y.copy_from(&tail[0]);
+            if traj.mode_ends[k - 1] {
+                add_terminal(y, k - 1, term);
+            }
+            if !y.is_finite() {
+                return Err(SolverError::NonFiniteValueFunction { t: times[k - 1] });
+            }
+            k -= 1;
+            continue;
+        }
+        // The run j..=k of strictly increasing times, integrated in one go: steps may span
+        // several grid segments (the LQ data is linear inside each), and the values at the
+        // grid points inside a step come from its cubic Hermite interpolant.
+        let mut j = k - 1;
+        while j > lo && times[j] - times[j - 1] > 1e-14 {
+            j -= 1;
+        }
+        let mut y = tail[0].clone();
+        let mut seg = k - 1;
+        let mut rhs = |t: f64,
+                       y: &RiccatiState<NX>,
+                       dy: &mut RiccatiState<NX>|
+         -> Result<(), IntegratorError> {
+            while seg > j && t < times[seg] {
+                seg -= 1;
+            }
+            while seg + 1 < k && t > times[seg + 1] {
+                seg += 1;
+            }
+            let (ta, tb) = (times[seg], times[seg + 1]);
+            interp.lerp_from(
+                &proj[seg],
+                &proj[seg + 1],
+                ((t - ta) / (tb - ta)).clamp(0.0, 1.0),
+            );
+            riccati_rhs(interp, y, dy);
+            Ok(())
+        };
+        let mut next = k - 1;
+        let mut bad: Option<f64> = None;
+        stats += integ
+            .integrate_dense(
+                &mut rhs,
+                times[k],
+                &mut y,
+                times[j],
+                |step: Step<'_, RiccatiState<NX>>| {
+                    while next > j && times[next] >= step.t1 {
+                        let v = &mut head[next - lo];
+                        hermite(&step, times[next], v);
+                        v.s_mat = (v.s_mat + v.s_mat.transpose()) * 0.5;
+                        if bad.is_none() && !v.is_finite() {
+                            bad = Some(times[next]);
+                        }
+                        next -= 1;
                     }
-                    other => SolverError::Backward(other),
-                })?;
-            y.s_mat = (y.s_mat + y.s_mat.transpose()) * 0.5;
-        } else if traj.mode_ends[k] {
-            add_terminal(y, k, term);
+                    Ok(())
+                },
+            )
+            .map_err(|e| match e {
+                IntegratorError::NonFiniteState { t } => SolverError::NonFiniteValueFunction { t },
+                other => SolverError::Backward(other),
+            })?;
+        if let Some(t) = bad {
+            return Err(SolverError::NonFiniteValueFunction { t });
         }
+        y.s_mat = (y.s_mat + y.s_mat.transpose()) * 0.5;
         if !y.is_finite() {
-            return Err(SolverError::NonFiniteValueFunction { t: ta });
+            return Err(SolverError::NonFiniteValueFunction { t: times[j] });
         }
+        head[j - lo] = y;
+        k = j;
     }
     Ok(stats)
 }
