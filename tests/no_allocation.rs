@@ -89,5 +89,26 @@ fn warm_solves_allocate_nothing_per_iteration() {
             n <= 1,
             "{n} allocations in 10 warm switched solves ({threads} threads)"
         );
+
+        // FastSLQ: partitions, boundary values, per-partition logs.
+        let settings = SlqSettings {
+            threads,
+            max_iterations: 6,
+            ..SlqSettings::fast()
+        };
+        let mut solver = Slq::new(settings).unwrap();
+        solver.solve(&problem, 0.0, &x0, None).unwrap();
+        let mut partitioned = 0;
+        let n = count(|| {
+            for _ in 0..10 {
+                let sol = solver.solve(&problem, 0.0, &x0, None).unwrap();
+                partitioned += sol.iterations.iter().filter(|it| it.partitioned).count();
+            }
+        });
+        assert!(partitioned > 0, "FastSLQ ran partitioned iterations");
+        assert!(
+            n <= 1,
+            "{n} allocations in 10 warm FastSLQ solves ({threads} threads)"
+        );
     }
 }
