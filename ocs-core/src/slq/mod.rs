@@ -868,10 +868,7 @@ fn lq_step<Sys, const NX: usize, const NU: usize>(
 where
     Sys: SwitchedSystem<NX, NU>,
 {
-    let barrier = match settings.inequality {
-        InequalityMethod::RelaxedBarrier { mu, delta } => Some((mu, delta)),
-        InequalityMethod::Projection { .. } => None,
-    };
+    let barrier = settings.inequality.barrier();
     {
         lq.par_iter_mut()
             .zip(proj.par_iter_mut())

@@ -239,6 +239,29 @@ pub(crate) struct Horizon<'a> {
     pub breaks: &'a [(f64, bool)],
 }
 
+impl Horizon<'_> {
+    /// Number of segments (between consecutive breaks).
+    pub fn segments(&self) -> usize {
+        self.breaks.len() + 1
+    }
+
+    /// Segment `seg`: start, end, whether a mode ends at its end (a switch or `tf`), and its
+    /// mode.
+    pub fn segment(&self, seg: usize) -> (f64, f64, bool, Mode) {
+        let a = if seg == 0 {
+            self.t0
+        } else {
+            self.breaks[seg - 1].0
+        };
+        let (b, mode_ends) = if seg + 1 == self.segments() {
+            (self.tf, true)
+        } else {
+            self.breaks[seg]
+        };
+        (a, b, mode_ends, self.schedule.mode_at(a))
+    }
+}
+
 /// Integrates the system from `(t0, x0)` to `tf` under `control` into `ro`.
 pub(crate) fn rollout<Sys, const NX: usize, const NU: usize>(
     sys: &Sys,
@@ -274,10 +297,7 @@ where
         InequalityMethod::Projection { max_passes } => max_passes,
         InequalityMethod::RelaxedBarrier { .. } => 0,
     };
-    let barrier = match settings.inequality {
-        InequalityMethod::RelaxedBarrier { mu, delta } => Some((mu, delta)),
-        InequalityMethod::Projection { .. } => None,
-    };
+    let barrier = settings.inequality.barrier();
     let mut y = Augmented {
         x: *x0,
         ..Default::default()
@@ -285,19 +305,8 @@ where
     let mut g1 = SVector::<f64, NU>::zeros();
     let mut g2 = SVector::<f64, NX>::zeros();
     let mut terminal = 0.0;
-    let n_segments = horizon.breaks.len() + 1;
-    for seg in 0..n_segments {
-        let a = if seg == 0 {
-            horizon.t0
-        } else {
-            horizon.breaks[seg - 1].0
-        };
-        let (b, switch_at_end) = if seg + 1 == n_segments {
-            (horizon.tf, true)
-        } else {
-            horizon.breaks[seg]
-        };
-        let mode = horizon.schedule.mode_at(a);
+    for seg in 0..horizon.segments() {
+        let (a, b, switch_at_end, mode) = horizon.segment(seg);
         let first = traj.len();
         segment_starts.push(first);
         traj.push(a, y.x, SVector::zeros(), mode, false);
@@ -388,25 +397,11 @@ where
     segment_starts.clear();
     let mut g1 = SVector::<f64, NU>::zeros();
     let mut g2 = SVector::<f64, NX>::zeros();
-    let barrier = match settings.inequality {
-        InequalityMethod::RelaxedBarrier { mu, delta } => Some((mu, delta)),
-        InequalityMethod::Projection { .. } => None,
-    };
+    let barrier = settings.inequality.barrier();
     let (mut running, mut ise1, mut ise2, mut terminal) = (0.0, 0.0, 0.0, 0.0);
     let mut previous: Option<(f64, f64, f64, f64)> = None;
-    let n_segments = horizon.breaks.len() + 1;
-    for seg in 0..n_segments {
-        let a = if seg == 0 {
-            horizon.t0
-        } else {
-            horizon.breaks[seg - 1].0
-        };
-        let (b, switch_at_end) = if seg + 1 == n_segments {
-            (horizon.tf, true)
-        } else {
-            horizon.breaks[seg]
-        };
-        let mode = horizon.schedule.mode_at(a);
+    for seg in 0..horizon.segments() {
+        let (a, b, switch_at_end, mode) = horizon.segment(seg);
         segment_starts.push(traj.len());
         let steps = ((b - a) / settings.forward.max_step).ceil().max(1.0) as usize;
         for i in 0..=steps {

@@ -29,6 +29,14 @@ pub enum InequalityMethod {
 }
 
 impl InequalityMethod {
+    /// `(μ, δ)` of the relaxed barrier, `None` for the projection.
+    pub fn barrier(&self) -> Option<(f64, f64)> {
+        match *self {
+            InequalityMethod::RelaxedBarrier { mu, delta } => Some((mu, delta)),
+            InequalityMethod::Projection { .. } => None,
+        }
+    }
+
     /// The relaxed barrier with μ = 0.01, δ = 0.01. A violation `v` costs the barrier slope
     /// `μ(v + 2δ)/δ²`, so a small `δ²/μ` keeps violations small (on the cartpole with a binding
     /// `|u| ≤ 5`: none), while a larger `δ` softens the barrier's curvature `μ/δ²` and speeds
