@@ -4,7 +4,8 @@
 //! propagating `W` directional derivatives ([`DualSVec64<W>`](num_dual::DualSVec64)). One pass
 //! of width `n` costs more than several narrow passes once `n` is large (every operation then
 //! touches `n` derivative entries and the working set leaves the registers), so the width is a
-//! compile-time choice: [`chunk_width`] by default, `#[ocs::system(chunk = W)]` to override.
+//! compile-time choice: [`chunk_width`] by default (measured), `#[ocs::system(chunk = W)]` to
+//! override.
 //! Hessians use hyper-dual numbers over pairs of chunks (only the upper block triangle is
 //! evaluated); least-squares costs can use the Gauss-Newton Hessian `JᵀJ` instead.
 //!
@@ -18,15 +19,17 @@ use num_dual::{Derivative, DualSVec64, HyperDualSVec64};
 
 /// Default number of directions per forward pass for a function of `n` variables.
 ///
-/// All at once up to 8, else 8 (measured on the HyQ flow map: 6–12 directions per pass beat
-/// one 48-wide pass by about 4×).
+/// All at once up to 8, else 6: measured on the macro-defined HyQ flow map (48 variables,
+/// `cargo bench -p ocs-models --bench flow_jacobian -- chunk`), a Jacobian took 358, 134, 184,
+/// 160, 168, 322 and 504 µs with 4, 6, 8, 12, 16, 24 and 48 directions per pass: wide passes
+/// spill the derivative parts out of registers and cache, narrow ones repeat the value work.
 pub const fn chunk_width(n: usize) -> usize {
     if n == 0 {
         1
-    } else if n < 8 {
+    } else if n <= 8 {
         n
     } else {
-        8
+        6
     }
 }
 
