@@ -15,6 +15,11 @@
 //! ranges of the time grid, so they run on disjoint slices of the value-function storage,
 //! split recursively with `rayon::join` (no allocation, deterministic: each partition's work
 //! is the same whichever thread runs it).
+//!
+//! What else runs in parallel is as in SLQ: the LQ approximation over the grid points, the
+//! controller update, and the line-search candidates. Each rollout (the forward pass) stays
+//! sequential: integrating the dynamics is inherently so, and the line search already runs
+//! several rollouts at once.
 
 use crate::integrate::{IntegrationStats, Integrator};
 use crate::problem::{ModeSchedule, SwitchedSystem, TerminalQuadratic};
