@@ -60,20 +60,9 @@ pub fn angular_velocity_to_euler_rates<S: Scalar>(theta: &Vector3<S>) -> Matrix3
 
 /// `(R(θ), T(θ), E(θ))` from one evaluation of the sines and cosines.
 pub(crate) fn euler_maps(theta: &Vector3<f64>) -> (Matrix3<f64>, Matrix3<f64>, Matrix3<f64>) {
-    let (sz, cz) = theta[0].sin_cos();
+    let r = rotation_zyx(theta);
     let (sy, cy) = theta[1].sin_cos();
     let (sx, cx) = theta[2].sin_cos();
-    let r = Matrix3::new(
-        cz * cy,
-        cz * sy * sx - sz * cx,
-        cz * sy * cx + sz * sx,
-        sz * cy,
-        sz * sy * sx + cz * cx,
-        sz * sy * cx - cz * sx,
-        -sy,
-        cy * sx,
-        cy * cx,
-    );
     let ty = sy / cy;
     let t = Matrix3::new(0.0, sx / cy, cx / cy, 0.0, cx, -sx, 1.0, sx * ty, cx * ty);
     let e = Matrix3::new(-sy, 0.0, 1.0, cy * sx, cx, 0.0, cy * cx, -sx, 0.0);

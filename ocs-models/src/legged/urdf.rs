@@ -175,20 +175,8 @@ impl Pose {
 
 /// `R = Rz(yaw) · Ry(pitch) · Rx(roll)`, the URDF (and ROS) roll-pitch-yaw convention.
 pub fn rpy_to_matrix(rpy: [f64; 3]) -> Matrix3<f64> {
-    let (sr, cr) = rpy[0].sin_cos();
-    let (sp, cp) = rpy[1].sin_cos();
-    let (sy, cy) = rpy[2].sin_cos();
-    Matrix3::new(
-        cy * cp,
-        cy * sp * sr - sy * cr,
-        cy * sp * cr + sy * sr,
-        sy * cp,
-        sy * sp * sr + cy * cr,
-        sy * sp * cr - cy * sr,
-        -sp,
-        cp * sr,
-        cp * cr,
-    )
+    // The same rotation as the base orientation's ZYX Euler angles (yaw, pitch, roll).
+    super::euler::rotation_zyx(&Vector3::new(rpy[2], rpy[1], rpy[0]))
 }
 
 /// The six independent entries of a symmetric inertia tensor \[kg m²\].
