@@ -15,6 +15,24 @@
 //!   Pinocchio does. A floating joint above the base ends the tree there (a `world` link is
 //!   ignored); any other moving joint off the leg chains is an error.
 //!
+//! # Checks on the feet
+//! [`QuadrupedKinematics::from_urdf`] accepts a set of feet only if, for every leg,
+//! - the foot link hangs below the base through exactly three revolute or continuous joints
+//!   ([`KinematicsError::WrongJointCount`]: a thigh link named as the foot has two);
+//! - the foot frame origin is at least [`MIN_FOOT_TO_KNEE_AXIS`] from the knee (KFE) axis
+//!   ([`KinematicsError::FootOnKneeAxis`]: the shank link, whose frame sits on the knee, named
+//!   as the foot);
+//! - no link hangs below the foot link ([`KinematicsError::FootNotLast`]: the foot is the end of
+//!   its leg, so a fixed `*_foot` link below the shank is the one to name);
+//!
+//! and if the legs are in the order LF, RF, LH, RH by geometry: each hip (HAA joint origin,
+//! base frame, x forward, y left) lies front/hind and left/right of the mean of the four hips
+//! as its slot says ([`KinematicsError::LegOrder`], which names the misplaced feet and gives
+//! the right order; [`KinematicsError::LegGeometry`] when the hips are not one per corner).
+//! Judging by the hips rather than the feet makes the check independent of what `q = 0` looks
+//! like; measuring from the hips' mean makes it independent of where the base origin sits.
+//! [`QuadrupedKinematics::check_joint_limits`] checks a configuration against the URDF limits.
+//!
 //! # What is computed
 //! With body `b` of mass `m_b`, CoM `c_b` and rotational inertia `I_b` about `c_b` (base axes),
 //! total mass `M`, and for each leg joint `j` its position `p_j` and unit axis `a_j`:
@@ -150,6 +168,21 @@ impl LegJoint {
     pub const fn index(self) -> usize {
         self as usize
     }
+
+    /// Upper-case role name: `"HAA"`, `"HFE"`, `"KFE"`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            LegJoint::Haa => "HAA",
+            LegJoint::Hfe => "HFE",
+            LegJoint::Kfe => "KFE",
+        }
+    }
+}
+
+impl fmt::Display for LegJoint {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// Index of joint `joint` of leg `leg` in the 12-joint vector: `3·leg + joint`.
@@ -200,10 +233,11 @@ pub enum KinematicsError {
         /// The base link.
         base: String,
     },
-    /// The chain from the base to a foot does not have exactly three rotational joints.
+    /// The chain from the base to a foot does not have exactly three rotational joints (a
+    /// thigh link named as the foot has two, a link below an ankle four).
     #[error(
         "leg {leg}: the chain from the base to the foot has {} rotational joint(s) {joints:?}, \
-         expected 3 (HAA, HFE, KFE)",
+         expected 3 (HAA, HFE, KFE): the foot must hang below the knee",
         joints.len()
     )]
     WrongJointCount {
@@ -211,6 +245,67 @@ pub enum KinematicsError {
         leg: Leg,
         /// The rotational joints found, in chain order.
         joints: Vec<String>,
+    },
+    /// The foot frame lies on the knee (KFE) axis: the link named as the foot is the knee or
+    /// shank link, not the contact point.
+    #[error(
+        "leg {leg}: foot link `{foot}` is {distance:.4} m from the axis of its knee joint \
+         `{knee_joint}`, so it is the knee (shank) link, not the foot; {}",
+        continue_hint(below)
+    )]
+    FootOnKneeAxis {
+        /// The leg.
+        leg: Leg,
+        /// The link named as the foot.
+        foot: String,
+        /// The leg's third rotational joint (KFE).
+        knee_joint: String,
+        /// Distance of the foot frame origin from the knee axis \[m\] (below
+        /// [`MIN_FOOT_TO_KNEE_AXIS`]).
+        distance: f64,
+        /// Links hanging below the named link (its subtree), in depth-first order.
+        below: Vec<String>,
+    },
+    /// Links hang below the link named as the foot: a foot must be the end of its leg.
+    #[error(
+        "leg {leg}: foot link `{foot}` is not the end of its leg, the chain continues to \
+         {below:?}; name the last link (its origin is the contact point) as the foot"
+    )]
+    FootNotLast {
+        /// The leg.
+        leg: Leg,
+        /// The link named as the foot.
+        foot: String,
+        /// Links hanging below it (its subtree), in depth-first order.
+        below: Vec<String>,
+    },
+    /// The feet are a valid set of four legs but not in the order LF, RF, LH, RH, judged by the
+    /// hip (HAA joint) positions in the base frame (x forward, y left).
+    #[error(
+        "feet are not in the order LF, RF, LH, RH (judged by the hip positions in the base \
+         frame, x forward, y left): {}; in the order LF, RF, LH, RH the feet are {}",
+        misplaced_feet(suggested, seen_as),
+        suggested.join(",")
+    )]
+    LegOrder {
+        /// The leg each given foot is, by its hip position (slot `i` holds the leg of the foot
+        /// given in slot `i`; the foot given there is `suggested[seen_as[i]]`).
+        seen_as: [Leg; 4],
+        /// The feet in the order LF, RF, LH, RH.
+        suggested: [String; 4],
+    },
+    /// The hips do not sit one at each corner (front/hind × left/right) around their centre,
+    /// so the legs cannot be told apart.
+    #[error(
+        "cannot tell the legs apart: the hips (HAA joints) of the feet given as LF, RF, LH, \
+         RH are at {hips:?} in the base frame; expected one hip at each corner (front/hind = \
+         x above/below, left/right = y above/below the hips' mean, by more than {} m; x \
+         forward, y left)",
+        MIN_HIP_SEPARATION
+    )]
+    LegGeometry {
+        /// Hip (HAA joint) positions in the base frame \[m\] of the feet given as LF, RF, LH, RH.
+        hips: [[f64; 3]; 4],
     },
     /// A prismatic, planar or floating joint on a leg chain.
     #[error(
@@ -281,6 +376,92 @@ pub struct JointLimits {
     pub effort: f64,
 }
 
+/// Smallest distance \[m\] of a foot frame origin from its knee (KFE) axis; closer, the link
+/// named as the foot is taken to be the knee or shank link ([`KinematicsError::FootOnKneeAxis`]).
+pub const MIN_FOOT_TO_KNEE_AXIS: f64 = 1e-3;
+
+/// Smallest offset \[m\] of a hip (HAA joint) from the hips' mean, along x and along y, for the
+/// leg-order check to tell front from hind and left from right ([`KinematicsError::LegGeometry`]).
+pub const MIN_HIP_SEPARATION: f64 = 1e-3;
+
+/// The tail of [`KinematicsError::FootOnKneeAxis`]'s message.
+fn continue_hint(below: &[String]) -> String {
+    if below.is_empty() {
+        "add a foot link at the contact point (a fixed joint from the shank) and name it".into()
+    } else {
+        format!("the chain continues to {below:?}; name the link at the contact point")
+    }
+}
+
+/// `` `FR_foot` given as LF is RF, … `` for the feet not in their slot (`ordered` in the order
+/// LF, RF, LH, RH, `seen_as` the leg of the foot given in each slot).
+fn misplaced_feet(ordered: &[String; 4], seen_as: &[Leg; 4]) -> String {
+    let mut parts = Vec::new();
+    for (slot, seen) in Leg::ALL.into_iter().zip(seen_as) {
+        if slot != *seen {
+            let foot = &ordered[seen.index()];
+            let (slot, seen) = (slot.name().to_uppercase(), seen.name().to_uppercase());
+            parts.push(format!("`{foot}` given as {slot} is {seen}"));
+        }
+    }
+    parts.join(", ")
+}
+
+/// The tail of [`JointLimitError`]'s message when the limits leave no range.
+fn locked_hint(lower: f64, upper: f64) -> &'static str {
+    if lower == upper {
+        " (lower = upper: URDF reads a <limit> without lower and upper as a joint locked at 0)"
+    } else {
+        ""
+    }
+}
+
+/// A joint angle outside its URDF position limits (or not a number).
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error(
+    "joint `{joint}` ({leg} {role}, q[{index}]) = {value} rad is outside its URDF limits \
+     [{lower}, {upper}] rad{}",
+    locked_hint(*lower, *upper)
+)]
+pub struct JointLimitError {
+    /// The leg.
+    pub leg: Leg,
+    /// The joint's role in the leg.
+    pub role: LegJoint,
+    /// Index in the 12-joint vector.
+    pub index: usize,
+    /// The URDF joint name.
+    pub joint: String,
+    /// The angle given \[rad\].
+    pub value: f64,
+    /// Lower position limit \[rad\].
+    pub lower: f64,
+    /// Upper position limit \[rad\].
+    pub upper: f64,
+}
+
+/// Which URDF joint was taken as which leg joint, with its geometry and limits: one entry of
+/// [`QuadrupedKinematics::joint_mapping`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointInfo {
+    /// The leg.
+    pub leg: Leg,
+    /// The role, by chain order from the base (HAA, HFE, KFE).
+    pub role: LegJoint,
+    /// Index in the 12-joint vector, [`joint_index`]`(leg, role)`.
+    pub index: usize,
+    /// The URDF joint name.
+    pub name: String,
+    /// `true` for a URDF `continuous` joint (no position limits), `false` for `revolute`.
+    pub continuous: bool,
+    /// Limits from the URDF (`±∞` where it gives none).
+    pub limits: JointLimits,
+    /// Joint origin in the base frame at `q = 0` \[m\].
+    pub position: Vector3<f64>,
+    /// Unit rotation axis in base-frame axes at `q = 0`.
+    pub axis: Vector3<f64>,
+}
+
 /// Mass properties of one (folded) rigid body in its own frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RigidBody {
@@ -321,6 +502,8 @@ impl RigidBody {
 #[derive(Debug, Clone, Default)]
 struct JointModel {
     name: String,
+    /// A URDF `continuous` joint (else `revolute`).
+    continuous: bool,
     /// Rotation of the joint frame (at zero angle) in the parent body frame (URDF frames).
     origin_rot: Matrix3<f64>,
     /// Position of the joint frame origin in the parent body frame (URDF frames).
@@ -520,6 +703,7 @@ impl QuadrupedKinematics {
         // Leg chains: walk up from each foot to the base body.
         let mut leg_of_joint: Vec<Option<(usize, usize)>> = vec![None; joints.len()];
         let mut chains: Vec<(usize, Vec<usize>)> = Vec::with_capacity(4);
+        let mut foot_links = [0; 4];
         for leg in Leg::ALL {
             let foot_name = &frames.feet[leg.index()];
             let foot = urdf
@@ -528,6 +712,7 @@ impl QuadrupedKinematics {
                     role: "foot",
                     link: foot_name.clone(),
                 })?;
+            foot_links[leg.index()] = foot;
             let mut path = Vec::new();
             let mut link = foot;
             while base_place[link].is_none() {
@@ -614,6 +799,7 @@ impl QuadrupedKinematics {
                 }
                 joint_models[l][k] = JointModel {
                     name: jt.name.clone(),
+                    continuous: jt.joint_type == JointType::Continuous,
                     origin_rot: r * ro,
                     origin_pos: r * po + p,
                     axis: axis / n,
@@ -624,6 +810,37 @@ impl QuadrupedKinematics {
             }
             feet[l] = p;
         }
+
+        // A foot is the end of its leg and away from the knee axis (else it is the shank).
+        for leg in Leg::ALL {
+            let l = leg.index();
+            let below: Vec<String> = subtree(urdf, foot_links[l])
+                .into_iter()
+                .map(|i| urdf.links()[i].name.clone())
+                .collect();
+            let knee = &joint_models[l][LegJoint::Kfe.index()];
+            let distance = (feet[l] - knee.axis * knee.axis.dot(&feet[l])).norm();
+            if distance < MIN_FOOT_TO_KNEE_AXIS {
+                return Err(KinematicsError::FootOnKneeAxis {
+                    leg,
+                    foot: frames.feet[l].clone(),
+                    knee_joint: knee.name.clone(),
+                    distance,
+                    below,
+                });
+            }
+            if !below.is_empty() {
+                return Err(KinematicsError::FootNotLast {
+                    leg,
+                    foot: frames.feet[l].clone(),
+                    below,
+                });
+            }
+        }
+        check_leg_order(
+            &frames.feet,
+            &std::array::from_fn(|l| joint_models[l][LegJoint::Haa.index()].origin_pos),
+        )?;
 
         // Inertia folding: place every link reachable from the base in its body frame.
         let links = urdf.links();
@@ -759,6 +976,61 @@ impl QuadrupedKinematics {
     /// Upper position limits \[rad\] (`+∞` for continuous joints).
     pub fn upper_limits(&self) -> [f64; 12] {
         self.limits.map(|l| l.upper)
+    }
+
+    /// Which URDF joint was taken as each leg joint (roles by chain order from the base), with
+    /// its type, limits, and origin and axis in the base frame at `q = 0`; joint-vector order.
+    pub fn joint_mapping(&self) -> [JointInfo; 12] {
+        let poses: [LegPose<f64>; 4] =
+            std::array::from_fn(|l| Self::leg_pose(&self.legs[l], [0.0; 3]));
+        std::array::from_fn(|i| {
+            let (leg, role) = (Leg::ALL[i / 3], LegJoint::ALL[i % 3]);
+            let model = &self.legs[leg.index()].joints[role.index()];
+            let pose = &poses[leg.index()];
+            JointInfo {
+                leg,
+                role,
+                index: i,
+                name: model.name.clone(),
+                continuous: model.continuous,
+                limits: self.limits[i],
+                position: pose.pos[role.index()],
+                axis: pose.axis[role.index()],
+            }
+        })
+    }
+
+    /// Checks that every angle of `q` lies within its joint's URDF position limits (bounds
+    /// included; continuous joints accept any finite angle); the first violation, in
+    /// joint-vector order, is the error. A non-finite angle is always a violation.
+    pub fn check_joint_limits(&self, q: &SVector<f64, 12>) -> Result<(), JointLimitError> {
+        for (i, (lim, &value)) in self.limits.iter().zip(q.iter()).enumerate() {
+            if !(value.is_finite() && lim.lower <= value && value <= lim.upper) {
+                return Err(JointLimitError {
+                    leg: Leg::ALL[i / 3],
+                    role: LegJoint::ALL[i % 3],
+                    index: i,
+                    joint: self.legs[i / 3].joints[i % 3].name.clone(),
+                    value,
+                    lower: lim.lower,
+                    upper: lim.upper,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The middle of each joint's position limits (0 for a continuous joint): a configuration
+    /// that always passes [`QuadrupedKinematics::check_joint_limits`], though not a standing one.
+    pub fn middle_of_limits(&self) -> SVector<f64, 12> {
+        SVector::from_fn(|i, _| {
+            let l = &self.limits[i];
+            if l.lower.is_finite() && l.upper.is_finite() {
+                0.5 * (l.lower + l.upper)
+            } else {
+                0.0
+            }
+        })
     }
 
     /// The base body (base link and everything fixed to it), base frame.
@@ -968,6 +1240,97 @@ impl QuadrupedKinematics {
     pub fn com_rotation_jacobian<S: Scalar>(&self, q: &SVector<S, 12>) -> SMatrix<S, 3, 12> {
         self.terms(q).j_com_rot
     }
+}
+
+/// The links below `link` (its subtree without itself), depth first.
+fn subtree(urdf: &UrdfRobot, link: usize) -> Vec<usize> {
+    let mut out = Vec::new();
+    let mut stack: Vec<usize> = urdf.child_joints(link).iter().rev().copied().collect();
+    while let Some(j) = stack.pop() {
+        let child = urdf.joint_child_link(j);
+        out.push(child);
+        stack.extend(urdf.child_joints(child).iter().rev());
+    }
+    out
+}
+
+/// The leg a hip at `hip` is, relative to the hips' mean `centre` (x forward, y left); `None`
+/// within [`MIN_HIP_SEPARATION`] of either centre line.
+fn leg_at(hip: &Vector3<f64>, centre: &Vector3<f64>) -> Option<Leg> {
+    let (dx, dy) = (hip.x - centre.x, hip.y - centre.y);
+    if dx.abs() <= MIN_HIP_SEPARATION || dy.abs() <= MIN_HIP_SEPARATION {
+        return None;
+    }
+    Some(match (dx > 0.0, dy > 0.0) {
+        (true, true) => Leg::Lf,
+        (true, false) => Leg::Rf,
+        (false, true) => Leg::Lh,
+        (false, false) => Leg::Rh,
+    })
+}
+
+/// Checks that the feet, given in the slots LF, RF, LH, RH, belong to legs whose hips
+/// (HAA joint origins, base frame) are front-left, front-right, hind-left, hind-right of the
+/// hips' mean.
+fn check_leg_order(feet: &[String; 4], hips: &[Vector3<f64>; 4]) -> Result<(), KinematicsError> {
+    let centre = hips.iter().sum::<Vector3<f64>>() / 4.0;
+    let seen: Vec<Option<Leg>> = hips.iter().map(|h| leg_at(h, &centre)).collect();
+    let geometry = || KinematicsError::LegGeometry {
+        hips: hips.map(|h| h.into()),
+    };
+    let mut seen_as = [Leg::Lf; 4];
+    let mut suggested: [Option<&String>; 4] = [None; 4];
+    for (i, s) in seen.iter().enumerate() {
+        let leg = s.ok_or_else(geometry)?;
+        if suggested[leg.index()].replace(&feet[i]).is_some() {
+            return Err(geometry());
+        }
+        seen_as[i] = leg;
+    }
+    if seen_as == Leg::ALL {
+        return Ok(());
+    }
+    Err(KinematicsError::LegOrder {
+        seen_as,
+        suggested: suggested.map(|f| f.cloned().unwrap_or_default()),
+    })
+}
+
+/// Links that could be feet: the leaves below `base` with exactly three revolute or continuous
+/// joints (and only fixed joints besides) between the base body and them, in URDF file order.
+/// A starting point for [`LegFrames::feet`] when bringing a new robot; their order still has to
+/// be LF, RF, LH, RH (which [`QuadrupedKinematics::from_urdf`] checks).
+pub fn foot_candidates(urdf: &UrdfRobot, base: &str) -> Result<Vec<String>, KinematicsError> {
+    let base = urdf
+        .link_index(base)
+        .ok_or_else(|| KinematicsError::UnknownLink {
+            role: "base",
+            link: base.to_owned(),
+        })?;
+    let place = rigid_placements(urdf, base)?;
+    let mut out = Vec::new();
+    for (i, link) in urdf.links().iter().enumerate() {
+        if !urdf.child_joints(i).is_empty() || place[i].is_some() {
+            continue;
+        }
+        let (mut at, mut moving, mut ok) = (i, 0, true);
+        while place[at].is_none() {
+            let Some(j) = urdf.parent_joint(at) else {
+                ok = false;
+                break;
+            };
+            match urdf.joints()[j].joint_type {
+                JointType::Fixed => {}
+                JointType::Revolute | JointType::Continuous => moving += 1,
+                _ => ok = false,
+            }
+            at = urdf.joint_parent_link(j);
+        }
+        if ok && moving == 3 {
+            out.push(link.name.clone());
+        }
+    }
+    Ok(out)
 }
 
 /// Placements `(R, p)` (`x_base = R x_link + p`) of the links rigidly attached to `base`

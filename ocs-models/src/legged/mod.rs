@@ -6,7 +6,10 @@
 //! - [`kinematics`]: [`QuadrupedKinematics`], built from any quadruped URDF with three rotational
 //!   joints per leg, evaluating foot positions and Jacobians, the whole-body CoM, the composite
 //!   inertia, the centroidal momentum matrix and the CoM-rotation Jacobian, generic over
-//!   [`ocs_core::Scalar`].
+//!   [`ocs_core::Scalar`]. Building one checks the feet (each the end of a three-joint leg, away
+//!   from the knee axis, in the order LF, RF, LH, RH by hip position) and reports which URDF
+//!   joint became which leg joint ([`QuadrupedKinematics::joint_mapping`]); `docs/own_quadruped.md`
+//!   walks through bringing another robot.
 //! - [`hyq`]: the switched model — 24 states, 24 inputs, contact constraints per mode, tracking
 //!   cost — as the fast hand-differentiated [`Hyq`] and the macro-differentiated
 //!   [`HyqReference`] ([`hyq_reference`]) that tests hold it to.
@@ -38,8 +41,9 @@ pub use hyq::{
 };
 pub use hyq_reference::{composite_inertia_rate, HyqReference};
 pub use kinematics::{
-    joint_index, JointLimits, KinematicsError, KinematicsTerms, Leg, LegFrames, LegJoint,
-    QuadrupedKinematics, RigidBody, HYQ_STANDING_BASE_HEIGHT, HYQ_STANDING_Q,
+    foot_candidates, joint_index, JointInfo, JointLimitError, JointLimits, KinematicsError,
+    KinematicsTerms, Leg, LegFrames, LegJoint, QuadrupedKinematics, RigidBody,
+    HYQ_STANDING_BASE_HEIGHT, HYQ_STANDING_Q, MIN_FOOT_TO_KNEE_AXIS, MIN_HIP_SEPARATION,
 };
 pub use swing::SwingProfile;
 pub use urdf::{UrdfError, UrdfRobot, HYQ_URDF};

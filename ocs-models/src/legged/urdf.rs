@@ -480,6 +480,16 @@ impl UrdfRobot {
     pub fn root(&self) -> usize {
         self.root
     }
+
+    /// Index of the link a floating base most likely is: the root, or, when the root is a
+    /// `world`-style link whose only joint is floating, the link below that joint. A guess for
+    /// a robot's base link when none is named (links fixed to it fold into the same body).
+    pub fn floating_base(&self) -> usize {
+        match self.child_joints[self.root].as_slice() {
+            [j] if self.joints[*j].joint_type == JointType::Floating => self.joint_links[*j].1,
+            _ => self.root,
+        }
+    }
 }
 
 fn required<'a>(
@@ -682,6 +692,22 @@ mod tests {
         let hip = r.link("lf_hipassembly").unwrap().inertial.unwrap();
         assert_eq!(hip.origin.xyz, [0.04263, 0.0, 0.16931]);
         assert_eq!(hip.mass, 2.93);
+    }
+
+    #[test]
+    fn floating_base_skips_a_world_link() {
+        let r = UrdfRobot::parse(HYQ_URDF).unwrap();
+        assert_eq!(r.links()[r.floating_base()].name, "base_link");
+        let world = wrap(
+            "<link name=\"world\"/><link name=\"body\"/><link name=\"leg\"/>\
+             <joint name=\"w\" type=\"floating\"><parent link=\"world\"/>\
+             <child link=\"body\"/></joint>\
+             <joint name=\"j\" type=\"fixed\"><parent link=\"body\"/>\
+             <child link=\"leg\"/></joint>",
+        );
+        let r = UrdfRobot::parse(&world).unwrap();
+        assert_eq!(r.links()[r.root()].name, "world");
+        assert_eq!(r.links()[r.floating_base()].name, "body");
     }
 
     #[test]
