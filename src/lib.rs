@@ -40,6 +40,7 @@ pub use ocs_core::*;
 pub use ocs_derive::system;
 pub use ocs_models as models;
 pub use ocs_mpc as mpc;
+pub use ocs_viewer as viewer;
 
 /// The linear algebra crate of every public type (re-exported so versions always match).
 pub use ocs_core::__private::nalgebra;
