@@ -71,7 +71,7 @@ fn time<Sys: SwitchedSystem<NX, NU>, const NX: usize, const NU: usize>(
     let (mut backward, mut nb, mut total, mut nt) = (0.0, 0usize, 0.0, 0usize);
     for _ in 0..args.repeats {
         run(&mut solver)?;
-        let sol = solver.solution();
+        let sol = solver.solution().ok_or("the solve failed")?;
         for it in &sol.iterations {
             if !fast || it.partitioned {
                 backward += it.riccati_ms;
@@ -82,7 +82,7 @@ fn time<Sys: SwitchedSystem<NX, NU>, const NX: usize, const NU: usize>(
         }
     }
     if fast && threads == 2 {
-        let sol = solver.solution();
+        let sol = solver.solution().ok_or("the solve failed")?;
         let p = sol.partition_starts.len();
         let rows = sol.partition_backward_ms.chunks(p);
         let mean: Vec<f64> = (0..p)

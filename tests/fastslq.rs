@@ -30,7 +30,7 @@ fn max_gain_difference<const NX: usize, const NU: usize>(
     b: &Solution<NX, NU>,
 ) -> f64 {
     // Compare the policies on a common set of times (their grids may differ slightly).
-    let tf = *a.policy.times.last().unwrap();
+    let tf = *a.policy.times().last().unwrap();
     let mut worst: f64 = 0.0;
     for i in 0..=200 {
         let t = tf * i as f64 / 200.0;
@@ -132,7 +132,7 @@ fn fastslq_reaches_slq_s_optimum_on_a_switched_system() {
     println!("relative cost difference {rel:e}, max policy difference {du:e}");
     assert!(rel <= 1e-6);
     assert!(du < 1e-4, "policies differ by up to {du}");
-    assert_eq!(fast.status, Some(Status::Converged));
+    assert_eq!(fast.status, Status::Converged);
 }
 
 #[test]
@@ -222,4 +222,72 @@ fn the_boundary_correction_is_what_keeps_partitions_consistent() {
         without.iterations.len()
     );
     assert!(fallbacks(&without) >= fallbacks(&with) + 3);
+}
+
+/// FastSLQ accepts every setting SLQ accepts and agrees with it: the README demo's problem
+/// (5 s, |u| ≤ 5) with its default tolerances, over Hessian × inequality method ×
+/// partitions × threads.
+#[test]
+fn fastslq_solves_what_slq_solves_with_every_setting() {
+    use ocs::InequalityMethod;
+    let problem = Problem::new(Cartpole::default(), ModeSchedule::single(), 5.0).unwrap();
+    let x0 = Cartpole::initial_state();
+    for hessian in [
+        HessianApproximation::GaussNewton,
+        HessianApproximation::Hamiltonian,
+    ] {
+        for inequality in [
+            InequalityMethod::default(),
+            InequalityMethod::relaxed_barrier(),
+        ] {
+            let base = SlqSettings {
+                hessian,
+                inequality,
+                max_iterations: 100,
+                ..SlqSettings::default()
+            };
+            let slq = solve(&problem, &x0, base.clone());
+            println!(
+                "SLQ {hessian:?} {inequality:?}: {:?} cost {} in {}",
+                slq.status,
+                slq.cost,
+                slq.iterations.len()
+            );
+            assert_eq!(
+                slq.status,
+                Status::Converged,
+                "SLQ {hessian:?} {inequality:?}"
+            );
+            for count in [2, 4] {
+                for threads in [1, 2] {
+                    let mut s = SlqSettings {
+                        threads,
+                        ..SlqSettings::fast()
+                    };
+                    s.hessian = hessian;
+                    s.inequality = inequality;
+                    s.max_iterations = 100;
+                    s.partitions.count = count;
+                    let fast = solve(&problem, &x0, s);
+                    let rel = (fast.cost - slq.cost).abs() / slq.cost;
+                    println!(
+                        "{hessian:?} {inequality:?} {count} partitions {threads} threads: {:?}, {} iterations, cost rel. difference {rel:.2e}",
+                        fast.status,
+                        fast.iterations.len()
+                    );
+                    assert_eq!(fast.status, Status::Converged);
+                    assert!(fast.iterations.iter().any(|it| it.partitioned));
+                    // The barrier problem has one optimum, which both reach. The projection
+                    // method is feasible but not optimal where a bound binds: where it stops
+                    // depends on the path of iterates, which partitioning changes (measured:
+                    // up to 4.6 % apart with the Hamiltonian, 0.9 % with Gauss-Newton).
+                    let tolerance = match inequality {
+                        InequalityMethod::RelaxedBarrier { .. } => 1e-3,
+                        InequalityMethod::Projection { .. } => 5e-2,
+                    };
+                    assert!(rel < tolerance, "SLQ {} vs FastSLQ {}", slq.cost, fast.cost);
+                }
+            }
+        }
+    }
 }

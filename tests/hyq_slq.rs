@@ -1,7 +1,7 @@
 //! A one-shot SLQ solve of the HyQ model: from standing into a trot of four phases.
 
 use ocs::models::legged::{Hyq, HYQ_NU, HYQ_NX};
-use ocs::{Mode, Slq, SlqSettings, Solution, Start};
+use ocs::{replay, Mode, Slq, SlqSettings, Solution, Start};
 
 fn solve_trot(settings: SlqSettings) -> (Hyq, Solution<HYQ_NX, HYQ_NU>) {
     let hyq = Hyq::default();
@@ -74,4 +74,14 @@ fn standing_to_trot_stays_upright_with_still_stance_feet() {
     assert!(moved > 0.05, "joints moved by at most {moved} rad");
     // The state-input constraints hold along the whole rollout, not only at grid points.
     assert!(sol.ise_state_input < 1e-4, "ISE {}", sol.ise_state_input);
+    // What a controller runs: the returned policy replays the returned trajectory.
+    let problem = hyq.trot_problem(4, 0.0).unwrap();
+    let settings = SlqSettings::default();
+    let r = replay(&problem, &settings, None, 0.0, &traj.states[0], &sol.policy).unwrap();
+    let rel_cost = (r.cost - sol.cost).abs() / sol.cost;
+    let end = (r.trajectory.states.last().unwrap() - traj.states.last().unwrap())
+        .abs()
+        .max();
+    println!("replay: cost rel. error {rel_cost:.2e}, final state error {end:.2e}");
+    assert!(rel_cost < 1e-6 && end < 1e-5, "{rel_cost:e} {end:e}");
 }

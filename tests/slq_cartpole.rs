@@ -87,7 +87,7 @@ fn hamiltonian_slq_converges_to_the_optimum() {
         ..Cartpole::default()
     };
     let sol = solve(cp, 5.0, hamiltonian());
-    assert_eq!(sol.status, Some(Status::Converged));
+    assert_eq!(sol.status, Status::Converged);
     assert!(
         sol.iterations.len() < 40,
         "{} iterations",

@@ -84,9 +84,10 @@ fn empty_or_non_finite_horizons_are_rejected() {
 
 #[test]
 fn a_non_finite_initial_state_is_rejected() {
-    assert_eq!(
-        solve(ok_toy(), ModeSchedule::single(), 0.0, 1.0, f64::NAN),
-        Err(SolverError::NonFiniteInitialState)
+    let e = solve(ok_toy(), ModeSchedule::single(), 0.0, 1.0, f64::NAN).unwrap_err();
+    assert!(
+        matches!(e, SolverError::NonFiniteInitialState { index: 0, value } if value.is_nan()),
+        "{e}"
     );
 }
 

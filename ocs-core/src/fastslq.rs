@@ -21,11 +21,12 @@
 //! sequential: integrating the dynamics is inherently so, and the line search already runs
 //! several rollouts at once.
 
+use crate::integrate::OdeState;
 use crate::integrate::{IntegrationStats, Integrator};
 use crate::problem::{ModeSchedule, SwitchedSystem, TerminalQuadratic};
 use crate::slq::riccati::{ProjectedLq, RiccatiState};
 use crate::slq::{backward_range, PartitionSettings, SlqSettings, SolverError};
-use crate::trajectory::Trajectory;
+use crate::trajectory::{Trajectory, ValueFunction};
 use nalgebra::SVector;
 use std::time::Instant;
 
@@ -47,10 +48,6 @@ pub(crate) struct Partition<const NX: usize, const NU: usize> {
     /// Wall time of the partition's last backward integration [ms].
     pub ms: f64,
     error: Option<SolverError>,
-    /// Nominal state and value function (s₀ with the cost-to-go) at `lo` after the last
-    /// backward pass, for the boundary of the partition before this one.
-    pub prev_state: SVector<f64, NX>,
-    pub prev_value: RiccatiState<NX>,
 }
 
 impl<const NX: usize, const NU: usize> Partition<NX, NU> {
@@ -67,8 +64,6 @@ impl<const NX: usize, const NU: usize> Partition<NX, NU> {
             stats: IntegrationStats::default(),
             ms: 0.0,
             error: None,
-            prev_state: SVector::zeros(),
-            prev_value: RiccatiState::default(),
         }
     }
 }
@@ -154,35 +149,48 @@ pub(crate) fn locate<const NX: usize, const NU: usize>(
     }
 }
 
-/// Final values of every partition but the last from the previous iteration's value function
-/// at the next partition's start, corrected to the current nominal state (module docs).
-/// `cost_to_go(k)` is the current nominal's cost-to-go at grid point `k`: the backward pass
-/// integrates `s₀` without it.
+/// Whether `previous` (the last recorded value function) covers every partition boundary,
+/// so that a partitioned pass can start from it.
+pub(crate) fn boundaries_covered<const NX: usize, const NU: usize>(
+    parts: &[Partition<NX, NU>],
+    previous: &ValueFunction<NX>,
+) -> bool {
+    parts.iter().skip(1).all(|p| previous.covers(p.start))
+}
+
+/// Final values of every partition: the last one's is `last` (the final value at `t_f`), the
+/// others' the previous value function `previous` at the next partition's start, corrected to
+/// the current nominal state (module docs). `cost_to_go(k)` is the current nominal's
+/// cost-to-go at grid point `k`: the backward pass integrates `s₀` without it. `previous` may
+/// come from the previous iteration or, in the MPC, from the previous solve on an earlier,
+/// shorter or longer horizon: it is evaluated by time, not by grid index.
 pub(crate) fn boundary_values<const NX: usize, const NU: usize>(
     parts: &mut [Partition<NX, NU>],
     traj: &Trajectory<NX, NU>,
+    previous: &ValueFunction<NX>,
+    last: &RiccatiState<NX>,
     correct: bool,
     cost_to_go: impl Fn(usize) -> f64,
 ) {
     let count = parts.len();
     for p in 0..count {
         if p + 1 == count {
-            parts[p].end = RiccatiState::default();
+            parts[p].end.copy_from(last);
             continue;
         }
         let (head, tail) = parts.split_at_mut(p + 1);
         let next = &tail[0];
-        let v = &next.prev_value;
+        let (x_prev, s_mat, s, se, s0) = previous.expansion_at(next.start);
         let dx = if correct {
-            traj.states[next.lo] - next.prev_state
+            traj.states[next.lo] - x_prev
         } else {
             SVector::zeros()
         };
         let end = &mut head[p].end;
-        end.s_mat = v.s_mat;
-        end.s = v.s + v.s_mat * dx;
-        end.se = v.se;
-        end.s0 = v.s0 + dx.dot(&(v.s + v.se)) + 0.5 * dx.dot(&(v.s_mat * dx)) - cost_to_go(next.lo);
+        end.s_mat = s_mat;
+        end.s = s + s_mat * dx;
+        end.se = se;
+        end.s0 = s0 + dx.dot(&(s + se)) + 0.5 * dx.dot(&(s_mat * dx)) - cost_to_go(next.lo);
     }
 }
 

@@ -39,6 +39,16 @@ pub enum ModelError {
         /// Declared capacity.
         capacity: usize,
     },
+    /// A model function returned NaN or an infinite value.
+    #[error("{function} is not finite at t = {t:e} in mode {mode:?}")]
+    NonFinite {
+        /// The model function.
+        function: &'static str,
+        /// Time of the evaluation.
+        t: f64,
+        /// The mode it was evaluated in.
+        mode: Mode,
+    },
 }
 
 /// How many constraints of each kind a model can produce in any mode, at most.

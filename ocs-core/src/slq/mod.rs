@@ -31,8 +31,8 @@ use crate::integrate::{hermite, IntegrationStats, Integrator, IntegratorError, S
 use crate::problem::{
     CostQuadratic, LqPoint, Mode, ModelError, Problem, SwitchedSystem, TerminalQuadratic,
 };
-use crate::trajectory::{Policy, Trajectory, ValueFunction};
-use nalgebra::SVector;
+use crate::trajectory::{FinalValue, InputProjection, Policy, Trajectory, ValueFunction};
+use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
 use riccati::{riccati_rhs, ControllerUpdate, ProjectedLq, ProjectionFailure, RiccatiState};
 use rollout::{relaxed_barrier, rollout, Control, Horizon, Rollout};
@@ -56,8 +56,24 @@ pub enum SolverError {
         tf: f64,
     },
     /// The initial state has a NaN or infinite entry.
-    #[error("the initial state is not finite")]
-    NonFiniteInitialState,
+    #[error("the initial state is not finite: x0[{index}] = {value}")]
+    NonFiniteInitialState {
+        /// The first non-finite entry.
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
+    /// The final value given to [`Slq::set_final_value`] has a NaN or infinite entry.
+    #[error("the final value has a non-finite entry")]
+    NonFiniteFinalValue,
+    /// The solver's thread pool could not be created.
+    #[error("the thread pool of {threads} threads could not be created: {reason}")]
+    ThreadPool {
+        /// Threads asked for (0 = all cores).
+        threads: usize,
+        /// The operating system's or rayon's reason.
+        reason: String,
+    },
     /// The initial policy's rollout failed (diverged, non-finite state, too many steps).
     #[error("forward pass: {0}")]
     Forward(#[from] IntegratorError),
@@ -116,16 +132,50 @@ pub enum Start<'a, const NX: usize, const NU: usize> {
 }
 
 /// How a solve ended.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+///
+/// The rule, applied after every iteration:
+/// - **Converged** when the constraints meet `constraint_tolerance` (ISE of the state-input
+///   equalities) and either a full step changed the merit by less than `cost_tolerance`
+///   (relative), or the LQ model predicts less than that to gain; or when no step length
+///   improves the merit by more than `cost_tolerance` and the LQ model's larger prediction
+///   is explained by what the model does not see: the projection method had to project the
+///   inputs onto active inequalities (a constrained optimum), or the predicted gain is below
+///   `stall_tolerance` (the time grid's discretisation error).
+/// - **Stalled** when no step improves the merit although the LQ model saw the whole problem
+///   (no projection active) and predicts a gain above `stall_tolerance`: a real failure to
+///   make progress (e.g. wrong derivatives, or a nominal far outside the model's validity).
+/// - **MaxIterations** / **MaxTime** when the iteration limit or `time_limit` came first.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Status {
-    /// Relative merit change (or predicted gain) and constraint violation below their
-    /// tolerances.
+    /// At a (constrained) optimum to the tolerances, see the rule above.
     Converged,
-    /// The iteration limit was reached first.
+    /// The iteration limit was reached first. (Also the status of a solver's placeholder
+    /// solution before its first solve, which [`Slq::solution`] never returns.)
+    #[default]
     MaxIterations,
-    /// No step length decreased the merit although the LQ model predicts a gain (above
-    /// `stall_tolerance`): the solution cannot be improved from here.
+    /// The wall-time budget `time_limit` ended the solve; the solution is the last accepted
+    /// iterate.
+    MaxTime,
+    /// No step length decreased the merit although the LQ model, which saw the whole problem,
+    /// predicts a gain above `stall_tolerance`.
     Stalled,
+}
+
+/// Downgrades an iteration made, so that none is silent.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Fallbacks {
+    /// The partitioned (FastSLQ) backward pass diverged or found no step and the iteration
+    /// redid it sequentially.
+    pub partitioned_to_sequential: bool,
+    /// The Hamiltonian curvature made the backward pass diverge and the iteration redid the
+    /// LQ model with Gauss-Newton's.
+    pub hamiltonian_to_gauss_newton: bool,
+    /// FastSLQ was asked for, but no previous value function covered the partition
+    /// boundaries (the first iteration of a cold solve): the pass ran sequentially.
+    pub no_previous_value: bool,
+    /// The Hamiltonian curvature was asked for, but no previous value function covered the
+    /// horizon to give the costate (the first iteration of a cold solve): Gauss-Newton's.
+    pub no_costate: bool,
 }
 
 /// One line of the iteration log.
@@ -157,6 +207,13 @@ pub struct IterationLog {
     pub line_search_rollouts: usize,
     /// Whether the backward pass that produced the step was partitioned (FastSLQ).
     pub partitioned: bool,
+    /// Whether the LQ model used the Hamiltonian's curvature.
+    pub hamiltonian: bool,
+    /// What the iteration downgraded, and why.
+    pub fallbacks: Fallbacks,
+    /// Whether the projection method projected inputs of the nominal or of any line-search
+    /// candidate onto the inequalities in this iteration (the LQ model does not see it).
+    pub projection_active: bool,
     /// FastSLQ's boundary consistency: the largest relative difference, over the partition
     /// boundaries, between the value-function gradient a partition started from (the corrected
     /// previous iteration's) and the one the next partition computed there in this iteration.
@@ -179,7 +236,7 @@ pub struct IterationLog {
 #[derive(Clone, Debug, Default)]
 pub struct Solution<const NX: usize, const NU: usize> {
     /// How it ended.
-    pub status: Option<Status>,
+    pub status: Status,
     /// Cost of `trajectory`.
     pub cost: f64,
     /// Merit of `trajectory`.
@@ -188,9 +245,13 @@ pub struct Solution<const NX: usize, const NU: usize> {
     pub ise_state_input: f64,
     /// ISE of the state-only equalities along `trajectory`.
     pub ise_state: f64,
-    /// The optimised trajectory (the rollout of `policy`).
+    /// The optimised trajectory: the rollout of `policy` from the solve's initial state.
+    /// (After an operating-point start whose first line search found no step, the operating
+    /// nominal itself, which is no rollout.)
     pub trajectory: Trajectory<NX, NU>,
-    /// The optimised feedback policy `u = u_ff(t) + K(t) x`.
+    /// The feedback policy `u = u_ff(t) + K(t) x` that produced `trajectory`, with the
+    /// inequality projection the rollouts applied ([`Policy::evaluate`] applies it; see
+    /// [`replay`]).
     pub policy: Policy<NX, NU>,
     /// The value function of the last LQ approximation.
     pub value: ValueFunction<NX>,
@@ -207,7 +268,7 @@ pub struct Solution<const NX: usize, const NU: usize> {
 impl<const NX: usize, const NU: usize> Solution<NX, NU> {
     /// True when the solve converged.
     pub fn converged(&self) -> bool {
-        self.status == Some(Status::Converged)
+        self.status == Status::Converged
     }
 }
 
@@ -216,8 +277,6 @@ struct Workspace<const NX: usize, const NU: usize> {
     breaks: Vec<(f64, bool)>,
     partition_starts: Vec<f64>,
     partitions: Vec<Partition<NX, NU>>,
-    /// Whether `partitions` hold a value function of this solve (FastSLQ's boundary values).
-    have_previous_value: bool,
     nominal: Rollout<NX, NU>,
     candidates: Vec<Rollout<NX, NU>>,
     candidate_failed: Vec<bool>,
@@ -233,6 +292,9 @@ struct Workspace<const NX: usize, const NU: usize> {
     interp: ProjectedLq<NX, NU>,
     terminal: TerminalQuadratic<NX>,
     inequality_capacity: usize,
+    /// Which curvature `lq`/`proj` hold for the current nominal: `Some(true)` the
+    /// Hamiltonian's, `Some(false)` Gauss-Newton's, `None` not computed yet.
+    lq_hamiltonian: Option<bool>,
 }
 
 impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
@@ -244,7 +306,6 @@ impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
             breaks: Vec::new(),
             partition_starts: Vec::new(),
             partitions: Vec::new(),
-            have_previous_value: false,
             nominal: Rollout::new(settings, inequality_capacity),
             candidates: (0..n_cand)
                 .map(|_| Rollout::new(settings, inequality_capacity))
@@ -260,6 +321,7 @@ impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
             interp: ProjectedLq::default(),
             terminal: TerminalQuadratic::default(),
             inequality_capacity,
+            lq_hamiltonian: None,
         }
     }
 }
@@ -275,25 +337,39 @@ fn alpha_count(ls: &LineSearchSettings) -> usize {
 }
 
 /// The SLQ solver: settings, a thread pool and a workspace, reused across solves.
+///
+/// What survives between solves, for warm starts and the MPC: the workspace (no allocation on
+/// a problem of the same size), the final value set by [`set_final_value`](Self::set_final_value),
+/// and the last solution, whose value function starts FastSLQ's partitions and gives the
+/// Hamiltonian curvature its costate on the first iteration of a solve warm-started with a
+/// policy ([`Start::Policy`]), where it covers the new horizon.
 pub struct Slq<const NX: usize, const NU: usize> {
     settings: SlqSettings,
     pool: Arc<rayon::ThreadPool>,
     ws: Option<Workspace<NX, NU>>,
     solution: Solution<NX, NU>,
+    /// Whether `solution` is the result of the last solve (false before the first and after
+    /// a failed one).
+    solved: bool,
+    final_value: Option<FinalValue<NX>>,
+}
+
+fn build_pool(threads: usize) -> Result<rayon::ThreadPool, SolverError> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("ocs-slq-{i}"))
+        .build()
+        .map_err(|e| SolverError::ThreadPool {
+            threads,
+            reason: e.to_string(),
+        })
 }
 
 impl<const NX: usize, const NU: usize> Slq<NX, NU> {
     /// A solver with validated settings and its own thread pool.
     pub fn new(settings: SlqSettings) -> Result<Self, SolverError> {
         settings.validate()?;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(settings.threads)
-            .thread_name(|i| format!("ocs-slq-{i}"))
-            .build()
-            .map_err(|_| SettingsError::Invalid {
-                field: "threads".into(),
-                reason: "thread pool could not be created",
-            })?;
+        let pool = build_pool(settings.threads)?;
         let mut solution = Solution::default();
         solution.iterations.reserve(settings.max_iterations);
         Ok(Self {
@@ -301,6 +377,8 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
             pool: Arc::new(pool),
             ws: None,
             solution,
+            solved: false,
+            final_value: None,
         })
     }
 
@@ -309,14 +387,60 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         &self.settings
     }
 
+    /// Replaces the settings in place, validated first (the MPC changes the iteration count,
+    /// penalties or time budget between calls). The thread pool is rebuilt only when
+    /// `threads` changes, the workspace only when a setting that sizes it changes (the
+    /// integrators, the line search, the inequality method); the last solution is kept, so
+    /// warm starts and FastSLQ's boundary values carry over.
+    pub fn update_settings(&mut self, settings: SlqSettings) -> Result<(), SolverError> {
+        settings.validate()?;
+        if settings.threads != self.settings.threads {
+            self.pool = Arc::new(build_pool(settings.threads)?);
+        }
+        if settings.forward != self.settings.forward
+            || settings.backward != self.settings.backward
+            || settings.line_search != self.settings.line_search
+            || settings.inequality != self.settings.inequality
+        {
+            self.ws = None;
+        }
+        self.solution.iterations.reserve(
+            settings
+                .max_iterations
+                .saturating_sub(self.solution.iterations.len()),
+        );
+        self.settings = settings;
+        Ok(())
+    }
+
+    /// Sets the value `V_f(x)` charged at the final time besides the last mode's terminal
+    /// cost, for the following solves (`None` removes it). The MPC's infinite-horizon LQR
+    /// value (section II-D): the rollouts add `V_f(x(t_f))` to the cost and the backward pass
+    /// starts from its expansion at the final nominal state. Refuses non-finite data.
+    pub fn set_final_value(&mut self, value: Option<FinalValue<NX>>) -> Result<(), SolverError> {
+        if let Some(v) = &value {
+            if !v.is_finite() {
+                return Err(SolverError::NonFiniteFinalValue);
+            }
+        }
+        self.final_value = value;
+        Ok(())
+    }
+
+    /// The final value set by [`set_final_value`](Self::set_final_value).
+    pub fn final_value(&self) -> Option<&FinalValue<NX>> {
+        self.final_value.as_ref()
+    }
+
     /// Threads in the solver's pool.
     pub fn threads(&self) -> usize {
         self.pool.current_num_threads()
     }
 
-    /// The last solution.
-    pub fn solution(&self) -> &Solution<NX, NU> {
-        &self.solution
+    /// The last solve's solution; `None` before the first solve and after a solve that
+    /// returned an error.
+    pub fn solution(&self) -> Option<&Solution<NX, NU>> {
+        self.solved.then_some(&self.solution)
     }
 
     /// Solves `problem` from `(t0, x0)` to its final time, starting from `warm_start` (for
@@ -356,7 +480,9 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         // The whole solve runs on the pool, so its parallel loops start from a worker thread
         // (no job is injected from outside per loop).
         let pool = Arc::clone(&self.pool);
-        pool.install(|| self.solve_on_pool(problem, t0, x0, warm_start))?;
+        let result = pool.install(|| self.solve_on_pool(problem, t0, x0, warm_start));
+        self.solved = result.is_ok();
+        result?;
         Ok(&self.solution)
     }
 
@@ -374,8 +500,11 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         if !(t0.is_finite() && tf.is_finite() && tf > t0) {
             return Err(SolverError::EmptyHorizon { t0, tf });
         }
-        if !x0.iter().all(|v| v.is_finite()) {
-            return Err(SolverError::NonFiniteInitialState);
+        if let Some(index) = x0.iter().position(|v| !v.is_finite()) {
+            return Err(SolverError::NonFiniteInitialState {
+                index,
+                value: x0[index],
+            });
         }
         let sys = &problem.system;
         let cap = sys.capacities().inequality;
@@ -388,7 +517,13 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         }
         let ws = self.ws.as_mut().expect("workspace was just created");
         let settings = &self.settings;
+        // A previous solve's value function carries over only into a solve warm-started with
+        // a policy (the MPC's next problem); a cold start forgets it.
+        let warm = matches!(warm_start, Start::Policy(p) if !p.is_empty()) && self.solved;
         let sol = &mut self.solution;
+        if !warm {
+            sol.value.clear();
+        }
 
         let partitioned = settings.backward_pass == BackwardPass::Partitioned;
         let mut breaks = std::mem::take(&mut ws.breaks);
@@ -408,12 +543,12 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
                 .extend((0..starts.len()).map(|_| Partition::new(settings)));
         }
         fastslq::assign(&mut ws.partitions, &starts, &breaks);
-        ws.have_previous_value = false;
         let horizon = Horizon {
             schedule: problem.schedule(),
             t0,
             tf,
             breaks: &breaks,
+            final_value: self.final_value.as_ref(),
         };
         let result = iterate(
             sys,
@@ -432,12 +567,32 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
     }
 }
 
-/// The SLQ iterations of one solve.
+/// The policy the solver applies in its rollouts' projection, as the policy records it.
+fn input_projection(settings: &SlqSettings) -> InputProjection {
+    match settings.inequality {
+        InequalityMethod::Projection { max_passes } => InputProjection::Inequalities { max_passes },
+        InequalityMethod::RelaxedBarrier { .. } => InputProjection::None,
+    }
+}
+
+/// The search direction of one iteration: LQ model, backward pass, controller update.
+struct Direction {
+    lq_ms: f64,
+    backward_ms: f64,
+    riccati_ms: f64,
+    stats: IntegrationStats,
+    mismatch: f64,
+}
+
+/// The SLQ iterations of one solve, in three named phases per iteration:
+/// [`compute_direction`] (LQ model, backward pass, controller update, with logged
+/// fallbacks), [`try_step`] (line search; a partitioned direction that finds no step is
+/// recomputed sequentially) and the convergence test of [`Status`].
 #[allow(clippy::too_many_arguments)]
 fn iterate<Sys, const NX: usize, const NU: usize>(
     sys: &Sys,
     settings: &SlqSettings,
-    horizon: &Horizon<'_>,
+    horizon: &Horizon<'_, NX>,
     x0: &SVector<f64, NX>,
     warm_start: Start<'_, NX, NU>,
     ws: &mut Workspace<NX, NU>,
@@ -447,25 +602,44 @@ fn iterate<Sys, const NX: usize, const NU: usize>(
 where
     Sys: SwitchedSystem<NX, NU>,
 {
+    let clock_solve = Instant::now();
+    let projection = input_projection(settings);
     let mut operating = false;
+    // The initial nominal and the policy that produced it (the solution's policy until a
+    // step is accepted).
     match warm_start {
-        Start::Zero => rollout(sys, horizon, x0, &Control::Zero, settings, &mut ws.nominal)?,
-        Start::Policy(p) if p.is_empty() => {
-            rollout(sys, horizon, x0, &Control::Zero, settings, &mut ws.nominal)?
+        Start::Policy(p) if !p.is_empty() => {
+            rollout(
+                sys,
+                horizon,
+                x0,
+                &Control::Policy(p),
+                settings,
+                &mut ws.nominal,
+            )?;
+            sol.policy.assign(p);
         }
-        Start::Policy(p) => rollout(
-            sys,
-            horizon,
-            x0,
-            &Control::Policy(p),
-            settings,
-            &mut ws.nominal,
-        )?,
+        Start::Zero | Start::Policy(_) => {
+            rollout(sys, horizon, x0, &Control::Zero, settings, &mut ws.nominal)?;
+            let t = &ws.nominal.traj;
+            sol.policy.clear();
+            for k in 0..t.len() {
+                sol.policy
+                    .push(t.times[k], SVector::zeros(), SMatrix::zeros(), t.modes[k]);
+            }
+        }
         Start::Operating(u) => {
             rollout::operating_nominal(sys, horizon, x0, u, settings, &mut ws.nominal)?;
             operating = true;
+            let t = &ws.nominal.traj;
+            sol.policy.clear();
+            for k in 0..t.len() {
+                sol.policy
+                    .push(t.times[k], t.inputs[k], SMatrix::zeros(), t.modes[k]);
+            }
         }
     }
+    sol.policy.set_projection(projection);
 
     let mut rho = settings.state_penalty;
     let w_merit = settings.constraint_merit_weight;
@@ -473,11 +647,14 @@ where
     sol.partition_backward_ms.clear();
     sol.partition_backward_ms
         .reserve(settings.max_iterations * ws.partitions.len());
-    sol.status = None;
     let mut status = Status::MaxIterations;
     let mut forward_ms = ws.nominal.summary.seconds * 1e3;
     let mut forward_steps = ws.nominal.summary.stats.accepted;
     for iteration in 0..settings.max_iterations {
+        if iteration > 0 && out_of_time(settings, &clock_solve) {
+            status = Status::MaxTime;
+            break;
+        }
         let n = ws.nominal.traj.len();
         while ws.lq.len() < n {
             ws.lq.push(sys.create_lq_point());
@@ -488,65 +665,48 @@ where
             ws.update.push(ControllerUpdate::default());
         }
         fastslq::locate(&mut ws.partitions, &ws.nominal.segment_starts, n);
-        // FastSLQ integrates its partitions at once from the previous value function; the
-        // first iteration has none and sweeps sequentially.
-        let mut partitioned = fast && ws.have_previous_value;
+        // A new nominal: the LQ model is to be computed.
+        ws.lq_hamiltonian = None;
+        let mut fallbacks = Fallbacks::default();
+        // FastSLQ integrates its partitions at once from the previous value function (of the
+        // previous iteration, or of the previous solve of a warm start); without one it sweeps
+        // sequentially. The Hamiltonian curvature needs it as the costate.
+        let have_value = !sol.value.times.is_empty();
+        let mut partitioned =
+            fast && have_value && fastslq::boundaries_covered(&ws.partitions, &sol.value);
+        fallbacks.no_previous_value = fast && ws.partitions.len() > 1 && !partitioned;
+        let wants_hamiltonian = settings.hessian == HessianApproximation::Hamiltonian;
+        let mut hamiltonian = wants_hamiltonian
+            && have_value
+            && sol.value.covers(horizon.t0)
+            && sol.value.covers(horizon.tf);
+        fallbacks.no_costate = wants_hamiltonian && !hamiltonian;
 
-        // --- LQ approximation (parallel over the points) and backward pass. With the
-        // Hamiltonian's curvature once a previous value function gives the costate; if that, or
-        // the partitioned pass, makes the backward pass diverge, fall back and redo.
-        let mut hamiltonian =
-            settings.hessian == HessianApproximation::Hamiltonian && iteration > 0;
-        let (lq_ms, mut backward_ms, mut bstats, mut mismatch) = loop {
-            let clock = Instant::now();
-            let costate = hamiltonian.then_some(&sol.value);
-            lq_step(
-                sys,
-                settings,
-                &ws.nominal.traj,
-                &ws.nominal.projected,
-                costate,
-                operating,
-                rho,
-                &mut ws.lq[..n],
-                &mut ws.proj[..n],
-                &mut ws.proj_free[..n],
-                &mut ws.pinned[..n],
-            )?;
-            let lq_ms = clock.elapsed().as_secs_f64() * 1e3;
-            let clock = Instant::now();
-            match backward_pass(sys, settings, ws, n, partitioned, rho) {
-                Ok((stats, mismatch)) => {
-                    break (lq_ms, clock.elapsed().as_secs_f64() * 1e3, stats, mismatch)
-                }
-                Err(SolverError::NonFiniteValueFunction { .. } | SolverError::Backward(_))
-                    if hamiltonian || partitioned =>
-                {
-                    if hamiltonian {
-                        hamiltonian = false;
-                    } else {
-                        partitioned = false;
-                    }
-                }
-                Err(e) => return Err(e),
-            }
-        };
-        let riccati_ms = backward_ms;
-        let clock = Instant::now();
-        controller_update(ws, n);
-        backward_ms += clock.elapsed().as_secs_f64() * 1e3;
+        // --- Phase 1: the direction.
+        let mut dir = compute_direction(
+            sys,
+            settings,
+            horizon,
+            ws,
+            sol,
+            n,
+            rho,
+            operating,
+            &mut partitioned,
+            &mut hamiltonian,
+            &mut fallbacks,
+        )?;
 
-        // --- Line search; after a partitioned backward pass that finds no step, the
-        // sequential pass is tried before giving up.
+        // --- Phase 2: the step. An operating nominal is no rollout: any finite candidate
+        // improves on it.
         let clock = Instant::now();
-        // An operating nominal is no rollout: any finite candidate improves on it.
         let merit0 = if operating {
             f64::INFINITY
         } else {
             ws.nominal.summary.merit(rho, w_merit)
         };
         let mut predicted = ws.value[0].s0;
-        let (mut chosen, mut rollouts) = line_search(
+        let mut search = line_search(
             sys,
             settings,
             horizon,
@@ -557,21 +717,49 @@ where
             merit0,
             predicted,
             partitioned,
+            &clock_solve,
         )?;
-        if chosen.is_none() && partitioned {
+        if search.chosen.is_none() && partitioned {
+            // The partitioned pass's value may be too far from this iteration's: redo it
+            // sequentially (on the same LQ model) before giving up.
             partitioned = false;
-            let c2 = Instant::now();
-            let (stats, _) = backward_pass(sys, settings, ws, n, false, rho)?;
-            bstats += stats;
-            mismatch = 0.0;
-            controller_update(ws, n);
-            backward_ms += c2.elapsed().as_secs_f64() * 1e3;
-            predicted = ws.value[0].s0;
-            let (c, r) = line_search(
-                sys, settings, horizon, x0, ws, n, rho, merit0, predicted, false,
+            fallbacks.partitioned_to_sequential = true;
+            let more = compute_direction(
+                sys,
+                settings,
+                horizon,
+                ws,
+                sol,
+                n,
+                rho,
+                operating,
+                &mut partitioned,
+                &mut hamiltonian,
+                &mut fallbacks,
             )?;
-            chosen = c;
-            rollouts += r;
+            dir.stats += more.stats;
+            dir.mismatch = 0.0;
+            dir.backward_ms += more.backward_ms;
+            dir.lq_ms += more.lq_ms;
+            predicted = ws.value[0].s0;
+            let again = line_search(
+                sys,
+                settings,
+                horizon,
+                x0,
+                ws,
+                n,
+                rho,
+                merit0,
+                predicted,
+                false,
+                &clock_solve,
+            )?;
+            search.rollouts += again.rollouts;
+            search.chosen = again.chosen;
+            search.best_merit = search.best_merit.min(again.best_merit);
+            search.projected |= again.projected;
+            search.timed_out = again.timed_out;
         }
         let line_search_ms = clock.elapsed().as_secs_f64() * 1e3;
         for p in &ws.partitions {
@@ -579,11 +767,19 @@ where
                 .push(if partitioned { p.ms } else { 0.0 });
         }
 
-        // --- Policy and value of this iteration, on the grid they were computed on.
-        let alpha = chosen.map_or(0.0, |c| c.1);
-        record_policy(&mut sol.policy, &ws.nominal.traj, &ws.update[..n], alpha);
+        // --- The iterate: the policy of the accepted step and the rollout it produced; with
+        // no step, the nominal and its policy stay. The value function is this iteration's.
+        let alpha = search.chosen.map_or(0.0, |c| c.1);
         record_value(&mut sol.value, &ws.nominal.traj, &ws.value[..n]);
-        if let Some((c, _)) = chosen {
+        let projection_active = search.projected || ws.nominal.projected.iter().any(|&p| p);
+        if let Some((c, _)) = search.chosen {
+            record_policy(
+                &mut sol.policy,
+                &ws.nominal.traj,
+                &ws.update[..n],
+                alpha,
+                projection,
+            );
             std::mem::swap(&mut ws.nominal, &mut ws.candidates[c]);
         }
         let s = ws.nominal.summary;
@@ -599,44 +795,55 @@ where
             predicted_cost: predicted,
             grid_points: n,
             forward_steps,
-            backward_steps: bstats.accepted,
-            line_search_rollouts: rollouts,
+            backward_steps: dir.stats.accepted,
+            line_search_rollouts: search.rollouts,
             partitioned,
-            boundary_mismatch: mismatch,
+            hamiltonian,
+            fallbacks,
+            projection_active,
+            boundary_mismatch: dir.mismatch,
             forward_ms,
-            lq_ms,
-            backward_ms,
-            riccati_ms,
+            lq_ms: dir.lq_ms,
+            backward_ms: dir.backward_ms,
+            riccati_ms: dir.riccati_ms,
             line_search_ms,
         });
         forward_ms = s.seconds * 1e3;
         forward_steps = s.stats.accepted;
         operating = false;
+
+        // --- Phase 3: convergence (the rule is documented on `Status`).
         let scale = merit.abs().max(1.0);
-        if chosen.is_none() {
-            let converged = (merit0 - predicted).abs() / scale < settings.stall_tolerance
-                && s.ise1 < settings.constraint_tolerance;
-            status = if converged {
+        let feasible = s.ise1 < settings.constraint_tolerance;
+        let predicted_gain = (merit0 - predicted).abs() / scale;
+        if search.chosen.is_none() {
+            if search.timed_out {
+                status = Status::MaxTime;
+                break;
+            }
+            let no_real_gain = merit0.is_finite()
+                && (merit0 - search.best_merit) / scale < settings.cost_tolerance;
+            let explained = predicted_gain < settings.stall_tolerance || projection_active;
+            status = if feasible && no_real_gain && explained {
                 Status::Converged
             } else {
                 Status::Stalled
             };
             break;
         }
-        // Converged: a full step changes the merit by less than the tolerance, or the LQ model
-        // predicts less than that to gain. (A small change from a short step is no sign of
-        // convergence: the line search may just have cut the step.)
+        // A small change from a short step is no sign of convergence: the line search may
+        // just have cut the step.
         let small_change = (merit0 - merit).abs() / scale < settings.cost_tolerance
             && alpha >= settings.line_search.max_step;
-        let nothing_predicted = (merit0 - predicted).abs() / scale < settings.cost_tolerance;
-        if (small_change || nothing_predicted) && s.ise1 < settings.constraint_tolerance {
+        let nothing_predicted = predicted_gain < settings.cost_tolerance;
+        if (small_change || nothing_predicted) && feasible {
             status = Status::Converged;
             break;
         }
         rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
     }
     let s = ws.nominal.summary;
-    sol.status = Some(status);
+    sol.status = status;
     sol.cost = s.cost;
     sol.merit = s.merit(rho, w_merit);
     sol.ise_state_input = s.ise1;
@@ -645,12 +852,123 @@ where
     Ok(())
 }
 
-/// The backward pass over the whole grid, sequential or partitioned; completes `s₀` with the
-/// nominal cost-to-go and keeps each partition's start value for the next iteration.
+fn out_of_time(settings: &SlqSettings, clock: &Instant) -> bool {
+    settings
+        .time_limit
+        .is_some_and(|limit| clock.elapsed().as_secs_f64() >= limit)
+}
+
+/// The backward pass's value at the last grid point before the last mode's terminal cost:
+/// the final value's expansion at the final nominal state, or zero.
+fn final_riccati_state<const NX: usize, const NU: usize>(
+    final_value: Option<&FinalValue<NX>>,
+    traj: &Trajectory<NX, NU>,
+) -> RiccatiState<NX> {
+    let mut end = RiccatiState::default();
+    if let (Some(v), Some(x)) = (final_value, traj.states.last()) {
+        end.s_mat = (v.hessian + v.hessian.transpose()) * 0.5;
+        end.s = v.gradient_at(x);
+        end.s0 = v.value(x);
+    }
+    end
+}
+
+/// Phase 1 of an iteration: the LQ model and its projection (parallel over the points), the
+/// backward pass (sequential or partitioned) and the controller update. The LQ model is
+/// (re)computed when the Hamiltonian flag asks for other curvature than `ws.lq` holds.
+/// Fallbacks, each logged in `fallbacks`: a partitioned pass that diverges is redone
+/// sequentially; a Hamiltonian curvature that makes the pass diverge is replaced by
+/// Gauss-Newton's.
+#[allow(clippy::too_many_arguments)]
+fn compute_direction<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    settings: &SlqSettings,
+    horizon: &Horizon<'_, NX>,
+    ws: &mut Workspace<NX, NU>,
+    sol: &Solution<NX, NU>,
+    n: usize,
+    rho: f64,
+    operating: bool,
+    partitioned: &mut bool,
+    hamiltonian: &mut bool,
+    fallbacks: &mut Fallbacks,
+) -> Result<Direction, SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let mut lq_ms = 0.0;
+    let mut backward_ms = 0.0;
+    let mut riccati_ms = 0.0;
+    let mut stats = IntegrationStats::default();
+    let mut lq_for: Option<bool> = ws.lq_hamiltonian;
+    loop {
+        if lq_for != Some(*hamiltonian) {
+            let clock = Instant::now();
+            let costate = hamiltonian.then_some(&sol.value);
+            lq_step(
+                sys,
+                settings,
+                &ws.nominal.traj,
+                &ws.nominal.projected,
+                costate,
+                operating,
+                rho,
+                &mut ws.lq[..n],
+                &mut ws.proj[..n],
+                &mut ws.proj_free[..n],
+                &mut ws.pinned[..n],
+            )?;
+            lq_ms += clock.elapsed().as_secs_f64() * 1e3;
+            lq_for = Some(*hamiltonian);
+            ws.lq_hamiltonian = lq_for;
+        }
+        let clock = Instant::now();
+        let end = final_riccati_state(horizon.final_value, &ws.nominal.traj);
+        match backward_pass(sys, settings, ws, &sol.value, &end, n, *partitioned, rho) {
+            Ok((s, mismatch)) => {
+                let ms = clock.elapsed().as_secs_f64() * 1e3;
+                riccati_ms += ms;
+                stats += s;
+                let clock = Instant::now();
+                controller_update(ws, n);
+                backward_ms += ms + clock.elapsed().as_secs_f64() * 1e3;
+                return Ok(Direction {
+                    lq_ms,
+                    backward_ms,
+                    riccati_ms,
+                    stats,
+                    mismatch,
+                });
+            }
+            Err(SolverError::NonFiniteValueFunction { .. } | SolverError::Backward(_))
+                if *partitioned || *hamiltonian =>
+            {
+                let ms = clock.elapsed().as_secs_f64() * 1e3;
+                riccati_ms += ms;
+                backward_ms += ms;
+                if *partitioned {
+                    *partitioned = false;
+                    fallbacks.partitioned_to_sequential = true;
+                } else {
+                    *hamiltonian = false;
+                    fallbacks.hamiltonian_to_gauss_newton = true;
+                }
+            }
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+/// The backward pass over the whole grid, sequential or partitioned (from `previous`, the
+/// last recorded value function), starting from `end` at the final time; completes `s₀`
+/// with the nominal cost-to-go.
+#[allow(clippy::too_many_arguments)]
 fn backward_pass<Sys, const NX: usize, const NU: usize>(
     sys: &Sys,
     settings: &SlqSettings,
     ws: &mut Workspace<NX, NU>,
+    previous: &ValueFunction<NX>,
+    end: &RiccatiState<NX>,
     n: usize,
     partitioned: bool,
     rho: f64,
@@ -664,6 +982,8 @@ where
         fastslq::boundary_values(
             &mut ws.partitions,
             traj,
+            previous,
+            end,
             settings.partitions.correct_boundaries,
             |k| nominal.running_to_go(k, rho),
         );
@@ -686,7 +1006,7 @@ where
             &mut ws.terminal,
             0,
             n - 1,
-            &RiccatiState::default(),
+            end,
         )?
     };
     let mismatch = if partitioned {
@@ -698,43 +1018,139 @@ where
     for (k, v) in ws.value[..n].iter_mut().enumerate() {
         v.s0 += ws.nominal.running_to_go(k, rho);
     }
-    for p in ws.partitions.iter_mut() {
-        p.prev_state = traj.states[p.lo];
-        p.prev_value.clone_from(&ws.value[p.lo]);
-    }
-    ws.have_previous_value = true;
     Ok((stats, mismatch))
+}
+
+/// A policy's rollout: what [`replay`] returns.
+#[derive(Clone, Debug, Default)]
+pub struct Replay<const NX: usize, const NU: usize> {
+    /// The trajectory on the integrator's accepted steps (with the switching times).
+    pub trajectory: Trajectory<NX, NU>,
+    /// Cost: running cost integral, terminal costs and the solver's final value if given.
+    pub cost: f64,
+    /// Integral of the relaxed barrier (0 with the projection method).
+    pub barrier: f64,
+    /// ISE of the state-input equalities.
+    pub ise_state_input: f64,
+    /// ISE of the state-only equalities.
+    pub ise_state: f64,
+}
+
+/// Rolls `policy` out on `problem` from `(t0, x0)` to the final time with the forward
+/// integrator of `settings` (and its relaxed barrier's integral, if that is the method),
+/// applying the policy's own projection
+/// ([`Policy::evaluate`]), exactly as the solver's rollouts do; `final_value` as set on the
+/// solver. Replaying a solution's policy with the solve's settings reproduces its trajectory
+/// to the integrator's tolerance and its cost. Allocates its buffers (a convenience, not a
+/// hot path).
+pub fn replay<Sys, const NX: usize, const NU: usize>(
+    problem: &Problem<Sys>,
+    settings: &SlqSettings,
+    final_value: Option<&FinalValue<NX>>,
+    t0: f64,
+    x0: &SVector<f64, NX>,
+    policy: &Policy<NX, NU>,
+) -> Result<Replay<NX, NU>, SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    settings.validate()?;
+    let tf = problem.final_time();
+    if !(t0.is_finite() && tf.is_finite() && tf > t0) {
+        return Err(SolverError::EmptyHorizon { t0, tf });
+    }
+    if let Some(index) = x0.iter().position(|v| !v.is_finite()) {
+        return Err(SolverError::NonFiniteInitialState {
+            index,
+            value: x0[index],
+        });
+    }
+    let sys = &problem.system;
+    let mut breaks = Vec::new();
+    let mut starts = Vec::new();
+    fastslq::plan(
+        &settings.partitions,
+        false,
+        problem.schedule(),
+        t0,
+        tf,
+        &mut breaks,
+        &mut starts,
+    );
+    let horizon = Horizon {
+        schedule: problem.schedule(),
+        t0,
+        tf,
+        breaks: &breaks,
+        final_value,
+    };
+    let mut ro = Rollout::new(settings, sys.capacities().inequality);
+    // The policy's own projection, whatever the settings' method says.
+    ro.projection_passes = Some(match policy.projection() {
+        InputProjection::Inequalities { max_passes } => max_passes,
+        InputProjection::None => 0,
+    });
+    let control = if policy.is_empty() {
+        Control::Zero
+    } else {
+        Control::Policy(policy)
+    };
+    rollout(sys, &horizon, x0, &control, settings, &mut ro)?;
+    Ok(Replay {
+        trajectory: ro.traj,
+        cost: ro.summary.cost,
+        barrier: ro.summary.barrier,
+        ise_state_input: ro.summary.ise1,
+        ise_state: ro.summary.ise2,
+    })
 }
 
 /// Lines 31–32 of Algorithm 1 at every point, in parallel.
 fn controller_update<const NX: usize, const NU: usize>(ws: &mut Workspace<NX, NU>, n: usize) {
     let (proj, proj_free, value) = (&ws.proj[..n], &ws.proj_free[..n], &ws.value[..n]);
     let (lq, pinned) = (&ws.lq[..n], &ws.pinned[..n]);
+    let traj = &ws.nominal.traj;
     ws.update[..n]
         .par_iter_mut()
         .enumerate()
         .for_each(|(k, up)| {
-            if pinned[k] > 0 {
-                // Release the pinned inequalities when the step without them keeps them
-                // satisfied (their multipliers would have the wrong sign).
+            // Release the pinned inequalities when the step without them keeps them
+            // satisfied (their multipliers would have the wrong sign).
+            let released = pinned[k] > 0 && {
                 up.compute(&proj_free[k], &value[k]);
-                if free_step_is_feasible(&lq[k], pinned[k], up) {
-                    return;
-                }
+                free_step_is_feasible(&lq[k], pinned[k], up)
+            };
+            if !released {
+                up.compute(&proj[k], &value[k]);
             }
-            up.compute(&proj[k], &value[k]);
+            up.set_feedforward(&traj.states[k], &traj.inputs[k]);
         });
 }
 
-/// Rolls out step candidates α = α_max, α_max/2, … in parallel batches; returns the chosen
-/// candidate buffer and α, and the number of rollouts. With `check_prediction` (FastSLQ) a
-/// step must also land within the relative tolerance of the merit the value function
-/// predicts for it, `V̂(α) = m₀ − (m₀ − V̂)(2α − α²)` (the LQ model's cost along the step).
+/// What a line search found.
+struct Search {
+    /// The chosen candidate buffer and its step α.
+    chosen: Option<(usize, f64)>,
+    /// Rollouts made.
+    rollouts: usize,
+    /// The lowest finite merit among the candidates (∞ if none).
+    best_merit: f64,
+    /// Whether any candidate's inputs were projected onto the inequalities.
+    projected: bool,
+    /// Whether the time limit cut the search short.
+    timed_out: bool,
+}
+
+/// Rolls out step candidates α = α_max, α_max/2, … in parallel batches and picks the one of
+/// the first batch with an acceptable candidate that has the lowest merit. Acceptable: the
+/// Armijo condition on the merit and, with `check_prediction` (FastSLQ), a merit within the
+/// relative tolerance of the one the value function predicts for the step,
+/// `V̂(α) = m₀ − (m₀ − V̂)(2α − α²)` (the LQ model's cost along the step).
 #[allow(clippy::too_many_arguments)]
 fn line_search<Sys, const NX: usize, const NU: usize>(
     sys: &Sys,
     settings: &SlqSettings,
-    horizon: &Horizon<'_>,
+    horizon: &Horizon<'_, NX>,
     x0: &SVector<f64, NX>,
     ws: &mut Workspace<NX, NU>,
     n: usize,
@@ -742,7 +1158,8 @@ fn line_search<Sys, const NX: usize, const NU: usize>(
     merit0: f64,
     predicted: f64,
     check_prediction: bool,
-) -> Result<(Option<(usize, f64)>, usize), SolverError>
+    clock_solve: &Instant,
+) -> Result<Search, SolverError>
 where
     Sys: SwitchedSystem<NX, NU>,
 {
@@ -751,13 +1168,22 @@ where
     let ls = &settings.line_search;
     let n_alpha = alpha_count(ls);
     let batch = ws.candidates.len();
-    let mut chosen: Option<(usize, f64)> = None;
-    let mut rollouts = 0;
+    let mut out = Search {
+        chosen: None,
+        rollouts: 0,
+        best_merit: f64::INFINITY,
+        projected: false,
+        timed_out: false,
+    };
     let mut first = 0;
-    while first < n_alpha && chosen.is_none() {
+    while first < n_alpha && out.chosen.is_none() {
+        if first > 0 && out_of_time(settings, clock_solve) {
+            out.timed_out = true;
+            break;
+        }
         let count = batch.min(n_alpha - first);
         let update = &ws.update[..n];
-        let nominal = &ws.nominal.traj;
+        let times = &ws.nominal.traj.times[..n];
         ws.candidates[..count]
             .par_iter_mut()
             .zip(ws.candidate_failed[..count].par_iter_mut())
@@ -765,7 +1191,7 @@ where
             .try_for_each(|(c, (ro, failed))| {
                 let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
                 let control = Control::Step {
-                    nominal,
+                    times,
                     update,
                     alpha,
                 };
@@ -782,7 +1208,7 @@ where
                     Err(e) => Err(e),
                 }
             })?;
-        rollouts += count;
+        out.rollouts += count;
         let mut best = f64::INFINITY;
         for c in 0..count {
             if ws.candidate_failed[c] {
@@ -790,20 +1216,25 @@ where
             }
             let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
             let m = ws.candidates[c].summary.merit(rho, w_merit);
+            if !m.is_finite() {
+                continue;
+            }
+            out.best_merit = out.best_merit.min(m);
+            out.projected |= ws.candidates[c].projected.iter().any(|&p| p);
             // (An infinite merit0, an operating start, accepts any finite candidate.)
             let armijo = merit0 == f64::INFINITY || m <= merit0 - ls.armijo * alpha * descent;
             let expected = merit0 - (merit0 - predicted) * (2.0 * alpha - alpha * alpha);
             let close = !check_prediction
                 || (m - expected).abs()
                     <= settings.partitions.prediction_tolerance * expected.abs().max(1e-12);
-            if m.is_finite() && armijo && close && m < best {
+            if armijo && close && m < best {
                 best = m;
-                chosen = Some((c, alpha));
+                out.chosen = Some((c, alpha));
             }
         }
         first += count;
     }
-    Ok((chosen, rollouts))
+    Ok(out)
 }
 
 /// Tolerance on `h` below which a projected inequality counts as active.
@@ -943,6 +1374,12 @@ fn add_costate_curvature<Sys, const NX: usize, const NU: usize>(
 
 fn lq_is_finite<const NX: usize, const NU: usize>(lq: &LqPoint<NX, NU>) -> bool {
     let fin = |s: &[f64]| s.iter().all(|v| v.is_finite());
+    let ineq = &lq.ineq;
+    let ineq_finite = (0..ineq.count).all(|i| {
+        ineq.value[i].is_finite()
+            && (0..NX).all(|j| ineq.dx[(i, j)].is_finite())
+            && (0..NU).all(|j| ineq.du[(i, j)].is_finite())
+    });
     lq.cost.value.is_finite()
         && fin(lq.flow.a.as_slice())
         && fin(lq.flow.b.as_slice())
@@ -954,6 +1391,9 @@ fn lq_is_finite<const NX: usize, const NU: usize>(lq: &LqPoint<NX, NU>) -> bool 
         && fin(lq.state_input_eq.c.as_slice())
         && fin(lq.state_input_eq.d.as_slice())
         && fin(lq.state_input_eq.e.as_slice())
+        && fin(lq.state_eq.f.as_slice())
+        && fin(lq.state_eq.h.as_slice())
+        && ineq_finite
 }
 
 /// Adds the relaxed barrier's second-order expansion (Gauss-Newton in `h`) to the cost.
@@ -972,22 +1412,20 @@ fn add_barrier<const NX: usize, const NU: usize>(lq: &mut LqPoint<NX, NU>, mu: f
     }
 }
 
-/// `u_ff = ū + αl + lₑ − L x̄`, `K = L` on the nominal grid.
+/// The step's policy on the nominal grid: `u_ff = ū + αl + lₑ − L x̄`, `K = L` (exactly the
+/// law the step's rollout followed, see `Control::Step`).
 fn record_policy<const NX: usize, const NU: usize>(
     policy: &mut Policy<NX, NU>,
     traj: &Trajectory<NX, NU>,
     update: &[ControllerUpdate<NX, NU>],
     alpha: f64,
+    projection: InputProjection,
 ) {
-    policy.times.clone_from(&traj.times);
-    policy.feedforward.clear();
-    policy.gains.clear();
+    policy.clear();
     for (k, up) in update.iter().enumerate() {
-        policy
-            .feedforward
-            .push(traj.inputs[k] + up.l * alpha + up.le - up.gain * traj.states[k]);
-        policy.gains.push(up.gain);
+        policy.push(traj.times[k], up.ff + up.l * alpha, up.gain, traj.modes[k]);
     }
+    policy.set_projection(projection);
 }
 
 fn record_value<const NX: usize, const NU: usize>(

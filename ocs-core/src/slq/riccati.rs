@@ -293,6 +293,9 @@ pub struct ControllerUpdate<const NX: usize, const NU: usize> {
     pub l: SVector<f64, NU>,
     /// `lₑ` (not scaled).
     pub le: SVector<f64, NU>,
+    /// The step's feedforward without `αl`: `u_ff = ū + lₑ − L x̄` (set by the solver once the
+    /// nominal is known, see [`ControllerUpdate::set_feedforward`]).
+    pub ff: SVector<f64, NU>,
 }
 
 impl<const NX: usize, const NU: usize> Default for ControllerUpdate<NX, NU> {
@@ -301,6 +304,7 @@ impl<const NX: usize, const NU: usize> Default for ControllerUpdate<NX, NU> {
             gain: SMatrix::zeros(),
             l: SVector::zeros(),
             le: SVector::zeros(),
+            ff: SVector::zeros(),
         }
     }
 }
@@ -314,5 +318,12 @@ impl<const NX: usize, const NU: usize> ControllerUpdate<NX, NU> {
         self.gain = -(p.w * m_mat) - p.c;
         self.l = -(p.w * (p.r + p.b.tr_mul(&v.s)));
         self.le = -(p.w * p.b.tr_mul(&v.se)) - p.e;
+    }
+
+    /// `u_ff = ū + lₑ − L x̄` at the nominal point `(x̄, ū)`: the policy of the step is then
+    /// `u = u_ff + αl + L x`.
+    #[inline]
+    pub fn set_feedforward(&mut self, x: &SVector<f64, NX>, u: &SVector<f64, NU>) {
+        self.ff = u + self.le - self.gain * x;
     }
 }

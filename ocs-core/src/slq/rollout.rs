@@ -3,10 +3,12 @@
 
 use super::{InequalityMethod, SlqSettings, SolverError};
 use crate::integrate::{scaled_error_slice, IntegrationStats, Integrator, OdeState};
-use crate::problem::{InequalityLq, Mode, ModeSchedule, ModelError, SwitchedSystem};
+use crate::problem::{Mode, ModeSchedule, SwitchedSystem};
 use crate::slq::riccati::ControllerUpdate;
-use crate::trajectory::{locate, Policy, Trajectory};
-use nalgebra::{DVector, SVector};
+use crate::trajectory::{
+    lerp, locate, project_onto_inequalities, FinalValue, Policy, ProjectionBuffers, Trajectory,
+};
+use nalgebra::SVector;
 
 /// State and running quadratures of a rollout.
 #[derive(Clone, Debug, PartialEq)]
@@ -73,9 +75,12 @@ pub(crate) enum Control<'a, const NX: usize, const NU: usize> {
     Zero,
     /// A stored policy.
     Policy(&'a Policy<NX, NU>),
-    /// The SLQ step `u = ū + αl + lₑ + L(x − x̄)` on the nominal grid.
+    /// The SLQ step `u = ū + αl + lₑ + L(x − x̄) = u_ff + αl + L x` on the nominal grid, with
+    /// `u_ff = ū + lₑ − L x̄` and `l`, `L` each interpolated linearly in time: exactly the law
+    /// of the [`Policy`] the solver records for the step, so that the policy replays the
+    /// rollout.
     Step {
-        nominal: &'a Trajectory<NX, NU>,
+        times: &'a [f64],
         update: &'a [ControllerUpdate<NX, NU>],
         alpha: f64,
     },
@@ -88,19 +93,16 @@ impl<const NX: usize, const NU: usize> Control<'_, NX, NU> {
             Control::Zero => SVector::zeros(),
             Control::Policy(p) => p.input(t, x, left),
             Control::Step {
-                nominal,
+                times,
                 update,
                 alpha,
             } => {
-                let (i, w) = locate(&nominal.times, t, left);
-                let j = (i + 1).min(nominal.len() - 1);
-                let v = 1.0 - w;
+                let (i, w) = locate(times, t, left);
+                let j = (i + 1).min(times.len() - 1);
                 let (a, b) = (&update[i], &update[j]);
-                let du = (a.l * v + b.l * w) * *alpha + a.le * v + b.le * w;
-                let xbar = nominal.states[i] * v + nominal.states[j] * w;
-                let ubar = nominal.inputs[i] * v + nominal.inputs[j] * w;
-                let gain = a.gain * v + b.gain * w;
-                ubar + du + gain * (x - xbar)
+                // The same arithmetic as `Policy::input` on the recorded `u_ff + αl`.
+                let uff = lerp(&(a.ff + a.l * *alpha), &(b.ff + b.l * *alpha), w);
+                uff + lerp(&a.gain, &b.gain, w) * x
             }
         }
     }
@@ -152,9 +154,10 @@ pub(crate) struct Rollout<const NX: usize, const NU: usize> {
     /// Grid index of the first point of each segment (between consecutive breaks).
     pub segment_starts: Vec<usize>,
     pub summary: RolloutSummary,
+    /// Projection passes instead of the settings' (a replayed policy brings its own).
+    pub projection_passes: Option<usize>,
     integ: Integrator<Augmented<NX>>,
-    h: DVector<f64>,
-    lin: InequalityLq,
+    buffers: ProjectionBuffers,
 }
 
 impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
@@ -167,52 +170,10 @@ impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
             segment_starts: Vec::new(),
             summary: RolloutSummary::default(),
             integ: Integrator::new(settings.forward.clone(), &Augmented::default()),
-            h: DVector::zeros(inequality_capacity),
-            lin: InequalityLq::new(inequality_capacity, NX, NU),
+            projection_passes: None,
+            buffers: ProjectionBuffers::with_capacity::<NX, NU>(inequality_capacity),
         }
     }
-}
-
-/// Projects `u` onto the linearised violated inequalities (the paper's method II-C).
-/// Returns whether it changed `u`.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn project_input<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
-    mode: Mode,
-    t: f64,
-    x: &SVector<f64, NX>,
-    u: &mut SVector<f64, NU>,
-    passes: usize,
-    h: &mut DVector<f64>,
-    lin: &mut InequalityLq,
-) -> Result<bool, ModelError>
-where
-    Sys: SwitchedSystem<NX, NU>,
-{
-    let mut changed = false;
-    for _ in 0..passes {
-        let n = sys.inequality(mode, t, x, u, h)?;
-        if h.iter().take(n).all(|&v| v >= 0.0) {
-            break;
-        }
-        sys.inequality_linear(mode, t, x, u, lin)?;
-        for i in 0..lin.count {
-            let hi = lin.value[i];
-            if hi < 0.0 {
-                let mut n2 = 0.0;
-                for j in 0..NU {
-                    n2 += lin.du[(i, j)] * lin.du[(i, j)];
-                }
-                if n2 > 1e-14 {
-                    for j in 0..NU {
-                        u[j] -= hi / n2 * lin.du[(i, j)];
-                    }
-                    changed = true;
-                }
-            }
-        }
-    }
-    Ok(changed)
 }
 
 /// The relaxed barrier `B(h)` and its first two derivatives (see [`InequalityMethod`]).
@@ -231,15 +192,17 @@ pub(crate) fn relaxed_barrier(h: f64, delta: f64) -> (f64, f64, f64) {
 }
 
 /// Everything a rollout needs to know about the horizon.
-pub(crate) struct Horizon<'a> {
+pub(crate) struct Horizon<'a, const NX: usize> {
     pub schedule: &'a ModeSchedule,
     pub t0: f64,
     pub tf: f64,
     /// Times inside `(t0, tf)` where the integration stops, and whether each is a switch.
     pub breaks: &'a [(f64, bool)],
+    /// Value charged at `tf` besides the last mode's terminal cost (the MPC's terminal value).
+    pub final_value: Option<&'a FinalValue<NX>>,
 }
 
-impl Horizon<'_> {
+impl<const NX: usize> Horizon<'_, NX> {
     /// Number of segments (between consecutive breaks).
     pub fn segments(&self) -> usize {
         self.breaks.len() + 1
@@ -265,7 +228,7 @@ impl Horizon<'_> {
 /// Integrates the system from `(t0, x0)` to `tf` under `control` into `ro`.
 pub(crate) fn rollout<Sys, const NX: usize, const NU: usize>(
     sys: &Sys,
-    horizon: &Horizon<'_>,
+    horizon: &Horizon<'_, NX>,
     x0: &SVector<f64, NX>,
     control: &Control<'_, NX, NU>,
     settings: &SlqSettings,
@@ -283,8 +246,8 @@ where
         segment_starts,
         summary,
         integ,
-        h,
-        lin,
+        buffers,
+        projection_passes,
     } = ro;
     projected.clear();
     segment_starts.clear();
@@ -293,10 +256,10 @@ where
     cum_running.clear();
     cum_ise2.clear();
     *summary = RolloutSummary::default();
-    let passes = match settings.inequality {
+    let passes = projection_passes.unwrap_or(match settings.inequality {
         InequalityMethod::Projection { max_passes } => max_passes,
         InequalityMethod::RelaxedBarrier { .. } => 0,
-    };
+    });
     let barrier = settings.inequality.barrier();
     let mut y = Augmented {
         x: *x0,
@@ -316,7 +279,7 @@ where
             |t: f64, y: &Augmented<NX>, dy: &mut Augmented<NX>| -> Result<(), SolverError> {
                 let mut u = control.input(t, &y.x, t >= b);
                 if passes > 0 {
-                    project_input(sys, mode, t, &y.x, &mut u, passes, h, lin)?;
+                    project_onto_inequalities(sys, mode, t, &y.x, &mut u, passes, buffers)?;
                 }
                 dy.x = sys.flow(mode, t, &y.x, &u);
                 dy.cost = sys.running_cost(mode, t, &y.x, &u);
@@ -326,9 +289,9 @@ where
                 dy.ise2 = g2.rows(0, n2).norm_squared();
                 dy.barrier = 0.0;
                 if let Some((mu, delta)) = barrier {
-                    let n = sys.inequality(mode, t, &y.x, &u, h)?;
+                    let n = sys.inequality(mode, t, &y.x, &u, &mut buffers.h)?;
                     for i in 0..n {
-                        dy.barrier += mu * relaxed_barrier(h[i], delta).0;
+                        dy.barrier += mu * relaxed_barrier(buffers.h[i], delta).0;
                     }
                 }
                 Ok(())
@@ -347,13 +310,17 @@ where
             let t = traj.times[k];
             let x = traj.states[k];
             let mut u = control.input(t, &x, k == last);
-            let changed = passes > 0 && project_input(sys, mode, t, &x, &mut u, passes, h, lin)?;
+            let changed =
+                passes > 0 && project_onto_inequalities(sys, mode, t, &x, &mut u, passes, buffers)?;
             traj.inputs[k] = u;
             projected.push(changed);
         }
         if switch_at_end {
             terminal += sys.terminal_cost(mode, b, &y.x);
         }
+    }
+    if let Some(v) = horizon.final_value {
+        terminal += v.value(&y.x);
     }
     *summary = RolloutSummary {
         cost: y.cost + terminal,
@@ -371,7 +338,7 @@ where
 /// start: the first LQ model then carries the dynamics bias `f(x0, ū)`).
 pub(crate) fn operating_nominal<Sys, const NX: usize, const NU: usize>(
     sys: &Sys,
-    horizon: &Horizon<'_>,
+    horizon: &Horizon<'_, NX>,
     x0: &SVector<f64, NX>,
     input: &(dyn Fn(f64, Mode) -> SVector<f64, NU> + Sync),
     settings: &SlqSettings,
@@ -387,7 +354,7 @@ where
         projected,
         segment_starts,
         summary,
-        h,
+        buffers,
         ..
     } = ro;
     traj.clear();
@@ -416,9 +383,9 @@ where
             let n2 = sys.state_equality(mode, t, x0, &mut g2)?;
             let mut bar = 0.0;
             if let Some((mu, delta)) = barrier {
-                let n = sys.inequality(mode, t, x0, &u, h)?;
+                let n = sys.inequality(mode, t, x0, &u, &mut buffers.h)?;
                 for j in 0..n {
-                    bar += mu * relaxed_barrier(h[j], delta).0;
+                    bar += mu * relaxed_barrier(buffers.h[j], delta).0;
                 }
             }
             let (e1, e2) = (g1.rows(0, n1).norm_squared(), g2.rows(0, n2).norm_squared());
@@ -437,6 +404,9 @@ where
         if switch_at_end {
             terminal += sys.terminal_cost(mode, b, x0);
         }
+    }
+    if let Some(v) = horizon.final_value {
+        terminal += v.value(x0);
     }
     *summary = RolloutSummary {
         cost: running + terminal,

@@ -18,8 +18,13 @@ pub enum InequalityMethod {
     },
     /// A relaxed log-barrier `μ B(h)` added to the running cost, with
     /// `B(h) = −ln h` for `h > δ` and the quadratic `½[((h − 2δ)/δ)² − 1] − ln δ` below δ
-    /// (smooth, defined for violated constraints). Optimal for the barrier problem; a
-    /// constraint can be violated by at most about `δ` at the solution.
+    /// (smooth, defined for violated constraints). Optimal for the barrier problem, not for
+    /// the constrained one: at the solution a constraint whose Lagrange multiplier (the
+    /// cost's sensitivity to it) is `λ` sits where the barrier's slope `μ(2δ − h)/δ²` equals
+    /// `λ`, so it is violated by at most `max(0, λδ²/μ − 2δ)`. A binding constraint with a
+    /// large multiplier is thus violated by more than δ (the vertical quadrotor of
+    /// `tests/solution_semantics.rs`: λ ≈ 4.9, μ = δ = 0.01 → 0.029 N); shrink `δ²/μ` to
+    /// tighten it.
     RelaxedBarrier {
         /// Barrier weight μ (see [`InequalityMethod::relaxed_barrier`] for defaults).
         mu: f64,
@@ -189,6 +194,10 @@ pub struct SlqSettings {
     pub line_search: LineSearchSettings,
     /// Threads of the solver's pool (LQ approximation, line search); 0 = all cores. Default 0.
     pub threads: usize,
+    /// Wall-time budget of one solve [s]: checked before each iteration after the first and
+    /// between line-search batches; when it runs out the solve ends with `Status::MaxTime`
+    /// and the last accepted iterate. Default none.
+    pub time_limit: Option<f64>,
 }
 
 impl Default for SlqSettings {
@@ -213,6 +222,7 @@ impl Default for SlqSettings {
             },
             line_search: LineSearchSettings::default(),
             threads: 0,
+            time_limit: None,
         }
     }
 }
@@ -318,6 +328,11 @@ impl SlqSettings {
                 "partitions.times",
                 "must be finite and strictly increasing",
             ));
+        }
+        if let Some(limit) = self.time_limit {
+            if !pos(limit) {
+                return Err(invalid("time_limit", "must be finite and > 0"));
+            }
         }
         let ls = &self.line_search;
         if !(pos(ls.max_step) && ls.max_step <= 1.0) {

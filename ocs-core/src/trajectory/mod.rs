@@ -5,9 +5,10 @@
 //! query at exactly such a time takes the *right* side (the interval that starts there) unless
 //! the left limit is asked for.
 
-use crate::problem::Mode;
-use nalgebra::{SMatrix, SVector};
+use crate::problem::{InequalityLq, Mode, ModelError, SwitchedSystem};
+use nalgebra::{DVector, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 /// Segment `[i, i+1]` of `times` containing `t` and the weight `w ∈ [0, 1]` of point `i + 1`;
 /// clamped to the ends. `left` selects the left limit at a repeated time.
@@ -122,28 +123,168 @@ impl<const NX: usize, const NU: usize> Trajectory<NX, NU> {
     }
 }
 
-/// An affine feedback policy `u(x, t) = u_ff(t) + K(t) x`, linear in time between grid points.
+/// How a policy's raw affine law is corrected before it is applied: the same correction the
+/// solver's rollouts applied, so that the policy reproduces the solved trajectory.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum InputProjection {
+    /// The affine law as it is (the relaxed-barrier method, or a policy built by hand).
+    #[default]
+    None,
+    /// The paper's inequality projection (section II-C): every violated linearised
+    /// inequality row `h_i + ∂h_i/∂u δu ≥ 0` is met by `u ← u − h_i/‖∂h_i/∂u‖² ∂h_i/∂uᵀ`,
+    /// repeated up to `max_passes` times (see `InequalityMethod::Projection`).
+    Inequalities {
+        /// Projection passes.
+        max_passes: usize,
+    },
+}
+
+/// Why a [`Policy`] was refused.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum PolicyError {
+    /// A policy needs at least one grid point.
+    #[error("a policy needs at least one grid point")]
+    Empty,
+    /// The per-point arrays differ in length.
+    #[error("policy arrays differ in length: {times} times, {feedforward} feedforwards, {gains} gains, {modes} modes")]
+    LengthMismatch {
+        /// Times.
+        times: usize,
+        /// Feedforward vectors.
+        feedforward: usize,
+        /// Gain matrices.
+        gains: usize,
+        /// Modes.
+        modes: usize,
+    },
+    /// The grid times are not finite or decrease.
+    #[error("policy time {index} ({time:e}) is not finite or precedes the one before it")]
+    BadTime {
+        /// Index of the offending time.
+        index: usize,
+        /// Its value.
+        time: f64,
+    },
+    /// A feedforward or gain entry is NaN or infinite.
+    #[error("policy data at grid point {index} is not finite")]
+    NonFinite {
+        /// Index of the offending grid point.
+        index: usize,
+    },
+    /// `InputProjection::Inequalities` with no pass.
+    #[error("an inequality projection needs at least one pass")]
+    NoProjectionPass,
+}
+
+/// The serialised form of a [`Policy`]; deserialisation goes through [`Policy::new`]'s checks.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct PolicyData<const NX: usize, const NU: usize> {
+    times: Vec<f64>,
+    feedforward: Vec<SVector<f64, NU>>,
+    gains: Vec<SMatrix<f64, NU, NX>>,
+    modes: Vec<Mode>,
+    #[serde(default)]
+    projection: InputProjection,
+}
+
+impl<const NX: usize, const NU: usize> TryFrom<PolicyData<NX, NU>> for Policy<NX, NU> {
+    type Error = PolicyError;
+    fn try_from(d: PolicyData<NX, NU>) -> Result<Self, PolicyError> {
+        Policy::new(d.times, d.feedforward, d.gains, d.modes)?.with_projection(d.projection)
+    }
+}
+
+impl<const NX: usize, const NU: usize> From<Policy<NX, NU>> for PolicyData<NX, NU> {
+    fn from(p: Policy<NX, NU>) -> Self {
+        Self {
+            times: p.times,
+            feedforward: p.feedforward,
+            gains: p.gains,
+            modes: p.modes,
+            projection: p.projection,
+        }
+    }
+}
+
+/// An affine feedback policy `u(x, t) = u_ff(t) + K(t) x`, linear in time between grid points,
+/// with the active mode at each grid point and the [`InputProjection`] the solver applied.
 ///
 /// A plain `Send` value: the MPC hands one to the controller, which evaluates it at its own
-/// rate.
+/// rate. [`Policy::input`] is the raw affine law; [`Policy::evaluate`] applies the projection
+/// too and is what reproduces a solver's trajectory (use it by default). A policy from
+/// [`Slq`](crate::Slq) replayed from the solve's initial state with the solve's settings
+/// ([`replay`](crate::slq::replay)) reproduces `Solution::trajectory` to the integrator's
+/// tolerance: the rollouts inside the solver evaluate exactly this law.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(
+    try_from = "PolicyData<NX, NU>",
+    into = "PolicyData<NX, NU>",
+    bound = ""
+)]
 pub struct Policy<const NX: usize, const NU: usize> {
-    /// Grid times.
-    pub times: Vec<f64>,
-    /// Feedforward `u_ff`.
-    pub feedforward: Vec<SVector<f64, NU>>,
-    /// Feedback gains `K`.
-    pub gains: Vec<SMatrix<f64, NU, NX>>,
+    times: Vec<f64>,
+    feedforward: Vec<SVector<f64, NU>>,
+    gains: Vec<SMatrix<f64, NU, NX>>,
+    modes: Vec<Mode>,
+    projection: InputProjection,
 }
 
 impl<const NX: usize, const NU: usize> Policy<NX, NU> {
-    /// A constant input `u` on `[t0, tf]` without feedback.
-    pub fn constant(t0: f64, tf: f64, u: SVector<f64, NU>) -> Self {
-        Self {
-            times: vec![t0, tf],
-            feedforward: vec![u, u],
-            gains: vec![SMatrix::zeros(); 2],
+    /// A policy from its grid: non-decreasing finite times (a time may repeat once at a
+    /// switch: the left point ends one interval, the right one starts the next), finite
+    /// feedforwards and gains, and the active mode at each point, all of one length ≥ 1.
+    pub fn new(
+        times: Vec<f64>,
+        feedforward: Vec<SVector<f64, NU>>,
+        gains: Vec<SMatrix<f64, NU, NX>>,
+        modes: Vec<Mode>,
+    ) -> Result<Self, PolicyError> {
+        let n = times.len();
+        if n == 0 {
+            return Err(PolicyError::Empty);
         }
+        if feedforward.len() != n || gains.len() != n || modes.len() != n {
+            return Err(PolicyError::LengthMismatch {
+                times: n,
+                feedforward: feedforward.len(),
+                gains: gains.len(),
+                modes: modes.len(),
+            });
+        }
+        for (i, &t) in times.iter().enumerate() {
+            if !t.is_finite() || (i > 0 && t < times[i - 1]) {
+                return Err(PolicyError::BadTime { index: i, time: t });
+            }
+        }
+        for i in 0..n {
+            if !(feedforward[i].iter().all(|v| v.is_finite())
+                && gains[i].iter().all(|v| v.is_finite()))
+            {
+                return Err(PolicyError::NonFinite { index: i });
+            }
+        }
+        Ok(Self {
+            times,
+            feedforward,
+            gains,
+            modes,
+            projection: InputProjection::None,
+        })
+    }
+
+    /// The same policy with `projection` applied by [`evaluate`](Self::evaluate).
+    pub fn with_projection(mut self, projection: InputProjection) -> Result<Self, PolicyError> {
+        if projection == (InputProjection::Inequalities { max_passes: 0 }) {
+            return Err(PolicyError::NoProjectionPass);
+        }
+        self.projection = projection;
+        Ok(self)
+    }
+
+    /// A constant input `u` on `[t0, tf]` without feedback, in `mode`.
+    pub fn constant(t0: f64, tf: f64, u: SVector<f64, NU>) -> Self {
+        Self::affine(t0, tf, u, SMatrix::zeros(), SVector::zeros())
     }
 
     /// A constant input around an operating point: `u = ū + K (x − x̄)`.
@@ -159,18 +300,109 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
             times: vec![t0, tf],
             feedforward: vec![uff, uff],
             gains: vec![k, k],
+            modes: vec![Mode::default(); 2],
+            projection: InputProjection::None,
         }
     }
 
-    /// True when there is nothing to evaluate.
+    /// True when there is nothing to evaluate (only a `Default` policy).
     pub fn is_empty(&self) -> bool {
         self.times.is_empty()
     }
 
-    /// `u(x, t)`; at a repeated grid time the right side, or the left limit with `left`.
-    /// Outside the grid the nearest end is held.
+    /// Number of grid points.
+    pub fn len(&self) -> usize {
+        self.times.len()
+    }
+
+    /// Grid times.
+    pub fn times(&self) -> &[f64] {
+        &self.times
+    }
+
+    /// Feedforward `u_ff` at the grid points.
+    pub fn feedforward(&self) -> &[SVector<f64, NU>] {
+        &self.feedforward
+    }
+
+    /// Feedback gains `K` at the grid points.
+    pub fn gains(&self) -> &[SMatrix<f64, NU, NX>] {
+        &self.gains
+    }
+
+    /// Active mode at the grid points.
+    pub fn modes(&self) -> &[Mode] {
+        &self.modes
+    }
+
+    /// The projection [`evaluate`](Self::evaluate) applies.
+    pub fn projection(&self) -> InputProjection {
+        self.projection
+    }
+
+    /// First and last grid time.
+    pub fn span(&self) -> Option<(f64, f64)> {
+        Some((*self.times.first()?, *self.times.last()?))
+    }
+
+    /// The mode active at `t` (right side at a switch, or the left limit with `left`);
+    /// the nearest end outside the grid.
+    pub fn mode_at(&self, t: f64, left: bool) -> Mode {
+        if self.times.len() < 2 {
+            return self.modes.first().copied().unwrap_or_default();
+        }
+        let (i, w) = locate(&self.times, t, left);
+        // Inside a segment the mode is that of its start; at its end (w = 1) that of the end
+        // point, which is the same except past the grid.
+        if w >= 1.0 {
+            self.modes[i + 1]
+        } else {
+            self.modes[i]
+        }
+    }
+
+    /// Replaces the contents with `other`'s, reusing storage.
+    pub fn assign(&mut self, other: &Self) {
+        self.times.clone_from(&other.times);
+        self.feedforward.clone_from(&other.feedforward);
+        self.gains.clone_from(&other.gains);
+        self.modes.clone_from(&other.modes);
+        self.projection = other.projection;
+    }
+
+    /// Empties the grid, keeping the storage (for the solver's in-place updates).
+    pub(crate) fn clear(&mut self) {
+        self.times.clear();
+        self.feedforward.clear();
+        self.gains.clear();
+        self.modes.clear();
+    }
+
+    /// Appends a grid point (solver-internal: the solver keeps the invariants).
+    pub(crate) fn push(
+        &mut self,
+        t: f64,
+        feedforward: SVector<f64, NU>,
+        gain: SMatrix<f64, NU, NX>,
+        mode: Mode,
+    ) {
+        self.times.push(t);
+        self.feedforward.push(feedforward);
+        self.gains.push(gain);
+        self.modes.push(mode);
+    }
+
+    pub(crate) fn set_projection(&mut self, projection: InputProjection) {
+        self.projection = projection;
+    }
+
+    /// The raw affine law `u_ff(t) + K(t) x`, without the projection; at a repeated grid time
+    /// the right side, or the left limit with `left`. Outside the grid the nearest end is held.
     #[inline]
     pub fn input(&self, t: f64, x: &SVector<f64, NX>, left: bool) -> SVector<f64, NU> {
+        if self.times.is_empty() {
+            return SVector::zeros();
+        }
         if self.times.len() < 2 {
             return self.feedforward[0] + self.gains[0] * x;
         }
@@ -178,6 +410,181 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         let uff = lerp(&self.feedforward[i], &self.feedforward[i + 1], w);
         let k = lerp(&self.gains[i], &self.gains[i + 1], w);
         uff + k * x
+    }
+
+    /// The gain `K(t)` (right side at a repeated time, or the left limit with `left`).
+    pub fn gain_at(&self, t: f64, left: bool) -> SMatrix<f64, NU, NX> {
+        match self.times.len() {
+            0 => SMatrix::zeros(),
+            1 => self.gains[0],
+            _ => {
+                let (i, w) = locate(&self.times, t, left);
+                lerp(&self.gains[i], &self.gains[i + 1], w)
+            }
+        }
+    }
+
+    /// The feedforward `u_ff(t)` (right side at a repeated time, or the left limit with
+    /// `left`).
+    pub fn feedforward_at(&self, t: f64, left: bool) -> SVector<f64, NU> {
+        match self.times.len() {
+            0 => SVector::zeros(),
+            1 => self.feedforward[0],
+            _ => {
+                let (i, w) = locate(&self.times, t, left);
+                lerp(&self.feedforward[i], &self.feedforward[i + 1], w)
+            }
+        }
+    }
+
+    /// `u(x, t)` as the solver applied it: the affine law, then the policy's
+    /// [`InputProjection`] with `sys`'s inequalities in the mode active at `t`. `buffers`
+    /// holds the inequality evaluations (made once, see [`ProjectionBuffers::new`]), so the
+    /// call allocates nothing.
+    pub fn evaluate<Sys>(
+        &self,
+        sys: &Sys,
+        t: f64,
+        x: &SVector<f64, NX>,
+        left: bool,
+        buffers: &mut ProjectionBuffers,
+    ) -> Result<SVector<f64, NU>, ModelError>
+    where
+        Sys: SwitchedSystem<NX, NU> + ?Sized,
+    {
+        let mut u = self.input(t, x, left);
+        if let InputProjection::Inequalities { max_passes } = self.projection {
+            let mode = self.mode_at(t, left);
+            project_onto_inequalities(sys, mode, t, x, &mut u, max_passes, buffers)?;
+        }
+        Ok(u)
+    }
+}
+
+/// Scratch space of the inequality projection: the values and Jacobians of a model's
+/// inequalities, sized by its capacity.
+#[derive(Clone, Debug)]
+pub struct ProjectionBuffers {
+    pub(crate) h: DVector<f64>,
+    pub(crate) lin: InequalityLq,
+}
+
+impl ProjectionBuffers {
+    /// Buffers for `sys`'s inequalities.
+    pub fn new<Sys, const NX: usize, const NU: usize>(sys: &Sys) -> Self
+    where
+        Sys: SwitchedSystem<NX, NU> + ?Sized,
+    {
+        Self::with_capacity::<NX, NU>(sys.capacities().inequality)
+    }
+
+    pub(crate) fn with_capacity<const NX: usize, const NU: usize>(capacity: usize) -> Self {
+        Self {
+            h: DVector::zeros(capacity),
+            lin: InequalityLq::new(capacity, NX, NU),
+        }
+    }
+
+    /// The inequality capacity the buffers were made for.
+    pub fn capacity(&self) -> usize {
+        self.h.len()
+    }
+}
+
+/// Projects `u` onto `sys`'s linearised violated inequalities in `mode` (the paper's method
+/// of section II-C): each violated row `i` is met to first order by
+/// `u ← u − h_i/‖∂h_i/∂u‖² ∂h_i/∂uᵀ`, for up to `passes` passes, stopping once all rows hold.
+/// Rows with no input dependence (`‖∂h_i/∂u‖² ≤ 1e-14`) are left alone. Returns whether
+/// `u` changed. A NaN inequality value is an error naming the function, time and mode.
+pub fn project_onto_inequalities<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    mode: Mode,
+    t: f64,
+    x: &SVector<f64, NX>,
+    u: &mut SVector<f64, NU>,
+    passes: usize,
+    buffers: &mut ProjectionBuffers,
+) -> Result<bool, ModelError>
+where
+    Sys: SwitchedSystem<NX, NU> + ?Sized,
+{
+    let ProjectionBuffers { h, lin } = buffers;
+    let mut changed = false;
+    for _ in 0..passes {
+        let n = sys.inequality(mode, t, x, u, h)?;
+        if h.iter().take(n).any(|v| v.is_nan()) {
+            return Err(ModelError::NonFinite {
+                function: "inequality",
+                t,
+                mode,
+            });
+        }
+        if h.iter().take(n).all(|&v| v >= 0.0) {
+            break;
+        }
+        sys.inequality_linear(mode, t, x, u, lin)?;
+        for i in 0..lin.count {
+            let hi = lin.value[i];
+            if hi < 0.0 {
+                let mut n2 = 0.0;
+                for j in 0..NU {
+                    n2 += lin.du[(i, j)] * lin.du[(i, j)];
+                }
+                if n2 > 1e-14 {
+                    for j in 0..NU {
+                        u[j] -= hi / n2 * lin.du[(i, j)];
+                    }
+                    changed = true;
+                }
+            }
+        }
+    }
+    Ok(changed)
+}
+
+/// A quadratic value charged at the final time `t_f` of a horizon,
+/// `V_f(x) = c + 𝐠ᵀ(x − x̄) + ½ (x − x̄)ᵀ H (x − x̄)`: the MPC's terminal value (the value
+/// function of an infinite-horizon LQR around the final nominal state, section II-D).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FinalValue<const NX: usize> {
+    /// `x̄`, the state the expansion is around.
+    pub nominal: SVector<f64, NX>,
+    /// `H` (symmetric positive semi-definite for a well-posed problem).
+    pub hessian: SMatrix<f64, NX, NX>,
+    /// `𝐠`.
+    pub gradient: SVector<f64, NX>,
+    /// `c`.
+    pub constant: f64,
+}
+
+impl<const NX: usize> FinalValue<NX> {
+    /// `½ (x − x̄)ᵀ H (x − x̄)` around `x̄`.
+    pub fn quadratic(nominal: SVector<f64, NX>, hessian: SMatrix<f64, NX, NX>) -> Self {
+        Self {
+            nominal,
+            hessian,
+            gradient: SVector::zeros(),
+            constant: 0.0,
+        }
+    }
+
+    /// `V_f(x)`.
+    pub fn value(&self, x: &SVector<f64, NX>) -> f64 {
+        let dx = x - self.nominal;
+        self.constant + self.gradient.dot(&dx) + 0.5 * dx.dot(&(self.hessian * dx))
+    }
+
+    /// `∂V_f/∂x = 𝐠 + H (x − x̄)`.
+    pub fn gradient_at(&self, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        self.gradient + self.hessian * (x - self.nominal)
+    }
+
+    /// True when every entry is finite.
+    pub fn is_finite(&self) -> bool {
+        self.constant.is_finite()
+            && self.nominal.iter().all(|v| v.is_finite())
+            && self.gradient.iter().all(|v| v.is_finite())
+            && self.hessian.iter().all(|v| v.is_finite())
     }
 }
 
@@ -200,6 +607,47 @@ pub struct ValueFunction<const NX: usize> {
 }
 
 impl<const NX: usize> ValueFunction<NX> {
+    /// Removes all points, keeping the storage.
+    pub fn clear(&mut self) {
+        self.times.clear();
+        self.nominal.clear();
+        self.hessian.clear();
+        self.gradient.clear();
+        self.constraint_gradient.clear();
+        self.constant.clear();
+    }
+
+    /// True when `t` lies within the grid (and the grid is not empty).
+    pub fn covers(&self, t: f64) -> bool {
+        matches!((self.times.first(), self.times.last()), (Some(&a), Some(&b)) if a <= t && t <= b)
+    }
+
+    /// `(x̄, S, 𝐬, 𝐬ₑ, s₀)` interpolated at `t` (right side at repeated times).
+    pub fn expansion_at(
+        &self,
+        t: f64,
+    ) -> (
+        SVector<f64, NX>,
+        SMatrix<f64, NX, NX>,
+        SVector<f64, NX>,
+        SVector<f64, NX>,
+        f64,
+    ) {
+        let (i, w) = locate(&self.times, t, false);
+        let j = (i + 1).min(self.times.len() - 1);
+        (
+            lerp(&self.nominal[i], &self.nominal[j], w),
+            lerp(&self.hessian[i], &self.hessian[j], w),
+            lerp(&self.gradient[i], &self.gradient[j], w),
+            lerp(
+                &self.constraint_gradient[i],
+                &self.constraint_gradient[j],
+                w,
+            ),
+            self.constant[i] * (1.0 - w) + self.constant[j] * w,
+        )
+    }
+
     /// `∂V/∂x (x, t) = 𝐬 + 𝐬_e + S (x − x̄)` (right side at repeated times).
     pub fn gradient_at(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
         let (i, w) = locate(&self.times, t, false);
@@ -248,16 +696,21 @@ mod tests {
 
     #[test]
     fn policy_is_piecewise_linear_and_right_continuous() {
-        let p = Policy::<1, 1> {
-            times: vec![0.0, 1.0, 1.0, 2.0],
-            feedforward: vec![
+        let p = Policy::<1, 1>::new(
+            vec![0.0, 1.0, 1.0, 2.0],
+            vec![
                 SVector::from([0.0]),
                 SVector::from([1.0]),
                 SVector::from([5.0]),
                 SVector::from([7.0]),
             ],
-            gains: vec![SMatrix::from([[2.0]]); 4],
-        };
+            vec![SMatrix::from([[2.0]]); 4],
+            vec![Mode(0), Mode(0), Mode(1), Mode(1)],
+        )
+        .unwrap();
+        assert_eq!(p.mode_at(1.0, false), Mode(1));
+        assert_eq!(p.mode_at(1.0, true), Mode(0));
+        assert_eq!(p.mode_at(0.5, false), Mode(0));
         let x = SVector::from([1.0]);
         assert_eq!(p.input(0.5, &x, false)[0], 2.5);
         assert_eq!(p.input(1.0, &x, false)[0], 7.0);
