@@ -6,10 +6,12 @@
 //!
 //! Writes `trajectory.csv`, `summary.json` and SVG plots (base orientation and CoM height,
 //! vertical contact forces) into `--out` (default `out/hyq_plan`).
+//! `replay.html` there is a 3D replay of the plan to open in a browser (works offline).
 
 use clap::{Parser, ValueEnum};
 use ocs::models::legged::Hyq;
 use ocs::mpc::plot::{line_plot, Series};
+use ocs::viewer::Replay;
 use ocs::{BackwardPass, Mode, Slq, SlqSettings, Start};
 use std::error::Error;
 use std::fmt::Write as _;
@@ -202,6 +204,24 @@ fn main() -> Result<(), Box<dyn Error>> {
         args.out.join("summary.json"),
         serde_json::to_string_pretty(&summary)?,
     )?;
+    // The 3D replay: one frame per trajectory point (of points at the same time, the last: a
+    // switch starts the new mode there), and the whole solution as the plan made at t = 0.
+    let mut replay = Replay::new(hyq.kinematics());
+    replay.set_title(format!(
+        "HyQ trot plan, {} phases ({:?})",
+        args.phases, args.solver
+    ));
+    for k in 0..traj.len() {
+        if k + 1 < traj.len() && traj.times[k + 1] <= traj.times[k] {
+            continue;
+        }
+        let (x, u) = (&traj.states[k], &traj.inputs[k]);
+        replay.push_frame(traj.times[k], x, u, traj.modes[k], None)?;
+    }
+    replay.add_plan_states(traj.times[0], &traj.states)?;
+    let replay_path = args.out.join("replay.html");
+    replay.write_html(&replay_path)?;
+    println!("replay: {}", replay_path.display());
     println!("wrote {}", args.out.display());
     Ok(())
 }
