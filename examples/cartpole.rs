@@ -10,7 +10,7 @@
 
 use clap::{Parser, ValueEnum};
 use ocs::models::Cartpole;
-use ocs::mpc::plot::{line_plot, Series};
+use ocs::plot::{line_plot, Series};
 use ocs::{
     BackwardPass, HessianApproximation, InequalityMethod, ModeSchedule, Problem, Slq, SlqSettings,
     Solution,

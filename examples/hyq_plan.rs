@@ -10,7 +10,7 @@
 
 use clap::{Parser, ValueEnum};
 use ocs::models::legged::Hyq;
-use ocs::mpc::plot::{line_plot, Series};
+use ocs::plot::{line_plot, Series};
 use ocs::viewer::Replay;
 use ocs::{BackwardPass, Mode, Slq, SlqSettings, Start};
 use std::error::Error;

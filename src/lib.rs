@@ -8,7 +8,8 @@
 //! This facade re-exports the workspace crates:
 //! - everything in [`ocs_core`] (problem, integrators, solvers) at the top level and as [`core`],
 //! - the [`system`] macro that turns scalar-generic model functions into exact derivatives,
-//! - [`models`] (cartpole, switched linear, HyQ) and [`mpc`].
+//! - [`models`] (cartpole, switched linear, HyQ), [`mpc`] (the closed loop) and [`plot`] (SVG
+//!   plots for the examples).
 //!
 //! Define a system:
 //! ```
@@ -40,6 +41,7 @@ pub use ocs_core::*;
 pub use ocs_derive::system;
 pub use ocs_models as models;
 pub use ocs_mpc as mpc;
+pub use ocs_plot as plot;
 pub use ocs_viewer as viewer;
 
 /// The linear algebra crate of every public type (re-exported so versions always match).

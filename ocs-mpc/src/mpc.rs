@@ -1,0 +1,455 @@
+//! The real-time-iteration MPC of Algorithm 2: a receding horizon of whole modes, a warm start
+//! from the previous feedback policy, and a fixed number of SLQ iterations per call.
+//!
+//! # One call, `advance(t, x₀)`
+//!
+//! 1. **Horizon** (lines 6–12). With the mode `i` active at `t` (`t_i ≤ t < t_{i+1}`), the
+//!    final time is `t_f = t_{i+n+1}`: exactly `n` complete modes after the current one
+//!    ([`MpcSettings::modes_ahead`]); the horizon length varies between `nΔt` and `(n+1)Δt`.
+//!    The modes come from the model's gait ([`GaitedSystem::horizon_end`],
+//!    [`GaitedSystem::mode_schedule`]); a periodic gait never runs out, so appending modes
+//!    from it is reading its schedule further.
+//! 2. **Warm start with feedback correction** (lines 13–17). The previous policy
+//!    `u = u_ff(t) + K(t) x` covers the old horizon; it is held past its end with each
+//!    appended mode's operating input (gravity compensation for HyQ, no feedback, see
+//!    [`extend_policy`]). The solver rolls this policy out from the *measured* `(t, x₀)`
+//!    ([`Start::Policy`]), which yields the nominal `(x̄, ū)`, and linearises there; the
+//!    policy it returns has `u_ff = ū + α l − K x̄` on that nominal's grid, i.e. the
+//!    feedforward is reset to `ū − K x̄` around the feedback-corrected rollout, plus the
+//!    iteration's step. [`feedback_corrected`] is that reset on its own (for tests).
+//! 3. **One iteration** (lines 18–23): `iterations_per_call` SLQ/FastSLQ iterations on
+//!    `[t, t_f]`. The first call has no previous policy; it starts from the operating point
+//!    ([`Start::Operating`]) with `initial_iterations`.
+//!
+//! **Terminal value.** The paper adds the value function of an infinite-horizon LQR of the
+//! mode at `t_f` (line 11). `ocs-core` has no algebraic Riccati solver yet; the horizon ends
+//! with the model's own terminal cost (for HyQ `Φ = ½‖x − x_d‖²_{Q_f}` at the end of every
+//! mode), as the offline solves do.
+//!
+//! **FastSLQ across calls.** `Slq` starts every solve without a previous value function, and
+//! the partitioned backward pass needs one: with one iteration per call a FastSLQ MPC runs
+//! sequential backward passes. [`Plan::partitioned`] reports what ran, so this is visible.
+
+use crate::settings::{MpcSettings, MpcSettingsError};
+use nalgebra::{SMatrix, SVector};
+use ocs_core::{
+    Mode, ModeSchedule, Policy, Problem, ProblemError, ScheduleError, Slq, SolverError, Start,
+    Status, SwitchedSystem, Trajectory,
+};
+use std::sync::Arc;
+use std::time::Instant;
+use thiserror::Error;
+
+/// A switched system whose modes follow a gait: what the MPC needs to move its horizon.
+pub trait GaitedSystem<const NX: usize, const NU: usize>: SwitchedSystem<NX, NU> + Clone {
+    /// The end of the `n`-th mode from `t` on (`n = 1`: the end of the mode active at `t`).
+    fn horizon_end(&self, t: f64, n: usize) -> f64;
+    /// The modes and switching times on `[t0, tf]`.
+    fn mode_schedule(&self, t0: f64, tf: f64) -> Result<ModeSchedule, ScheduleError>;
+    /// The input to hold in `mode` where no policy says otherwise (an operating point, e.g.
+    /// gravity-compensating contact forces).
+    fn operating_input(&self, t: f64, mode: Mode) -> SVector<f64, NU>;
+    /// The period of the gait at `t`, if it is periodic there (a mode `T` earlier is the same
+    /// mode).
+    fn gait_period(&self, _t: f64) -> Option<f64> {
+        None
+    }
+    /// How far the state moves over one gait period along directions a periodic warm start
+    /// must carry over (e.g. the horizontal position of a walking robot): `later − earlier`
+    /// in those coordinates, zero elsewhere. Default zero.
+    fn periodic_offset(
+        &self,
+        _later: &SVector<f64, NX>,
+        _earlier: &SVector<f64, NX>,
+    ) -> SVector<f64, NX> {
+        SVector::zeros()
+    }
+}
+
+impl GaitedSystem<24, 24> for ocs_models::legged::Hyq {
+    fn horizon_end(&self, t: f64, n: usize) -> f64 {
+        self.gait_schedule().phase_end_after(t, n)
+    }
+    fn mode_schedule(&self, t0: f64, tf: f64) -> Result<ModeSchedule, ScheduleError> {
+        self.gait_schedule().mode_schedule(t0, tf)
+    }
+    fn operating_input(&self, _t: f64, mode: Mode) -> SVector<f64, 24> {
+        self.gravity_compensating_input(mode)
+    }
+    fn gait_period(&self, t: f64) -> Option<f64> {
+        let segs = self.gait_schedule().segments();
+        let seg = segs.iter().rev().find(|s| s.start <= t).or(segs.first())?;
+        Some(seg.gait.cycle_duration())
+    }
+    fn periodic_offset(
+        &self,
+        later: &SVector<f64, 24>,
+        earlier: &SVector<f64, 24>,
+    ) -> SVector<f64, 24> {
+        let mut d = SVector::zeros();
+        d[3] = later[3] - earlier[3];
+        d[4] = later[4] - earlier[4];
+        d
+    }
+}
+
+/// Why an MPC call produced no plan. The previous plan stays valid.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum MpcError {
+    /// Invalid settings.
+    #[error(transparent)]
+    Settings(#[from] MpcSettingsError),
+    /// The measured time or state has a NaN or infinite entry (rejected before the solver).
+    #[error("non-finite measurement at t = {t}")]
+    NonFiniteMeasurement {
+        /// Measurement time.
+        t: f64,
+    },
+    /// The horizon's mode schedule could not be built.
+    #[error("horizon at t = {t}: {source}")]
+    Horizon {
+        /// Measurement time.
+        t: f64,
+        /// Why.
+        source: ScheduleError,
+    },
+    /// The problem was rejected (e.g. a non-finite final time).
+    #[error(transparent)]
+    Problem(#[from] ProblemError),
+    /// The solver failed.
+    #[error("solver at t = {t}: {source}")]
+    Solver {
+        /// Measurement time.
+        t: f64,
+        /// Why.
+        source: SolverError,
+    },
+    /// The solver returned a policy or trajectory with non-finite entries.
+    #[error("the plan from t = {t} is not finite")]
+    NonFinitePlan {
+        /// Measurement time.
+        t: f64,
+    },
+    /// The call took longer than its wall-time budget; its plan was discarded.
+    #[error("deadline missed at t = {t}: {elapsed_ms:.1} ms > {deadline_ms:.1} ms")]
+    DeadlineMissed {
+        /// Measurement time.
+        t: f64,
+        /// Wall time the call took.
+        elapsed_ms: f64,
+        /// Its budget.
+        deadline_ms: f64,
+    },
+}
+
+impl MpcError {
+    /// A short name of the kind of failure (for logs and counters).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            MpcError::Settings(_) => "settings",
+            MpcError::NonFiniteMeasurement { .. } => "non_finite_measurement",
+            MpcError::Horizon { .. } => "horizon",
+            MpcError::Problem(_) => "problem",
+            MpcError::Solver { .. } => "solver",
+            MpcError::NonFinitePlan { .. } => "non_finite_plan",
+            MpcError::DeadlineMissed { .. } => "deadline_missed",
+        }
+    }
+}
+
+/// One MPC call's result: the policy for the controller and what the solver planned.
+/// A plain `Send + Sync` value, shared as `Arc<Plan>`.
+#[derive(Clone, Debug, Default)]
+pub struct Plan<const NX: usize, const NU: usize> {
+    /// Call number (from 0).
+    pub call: u64,
+    /// Measurement time the plan starts from.
+    pub t0: f64,
+    /// Final time of its horizon.
+    pub tf: f64,
+    /// The feedback policy `u = u_ff(t) + K(t) x` on `[t0, tf]`.
+    pub policy: Policy<NX, NU>,
+    /// The planned trajectory (the rollout of the policy from the measurement).
+    pub trajectory: Trajectory<NX, NU>,
+    /// How the solve ended.
+    pub status: Status,
+    /// Cost of the planned trajectory.
+    pub cost: f64,
+    /// State-input constraint ISE of the planned trajectory.
+    pub ise_state_input: f64,
+    /// Iterations run.
+    pub iterations: usize,
+    /// Step of the last iteration.
+    pub alpha: f64,
+    /// Whether the last iteration's backward pass was partitioned (FastSLQ).
+    pub partitioned: bool,
+    /// Wall time of the call \[ms\].
+    pub solve_ms: f64,
+}
+
+impl<const NX: usize, const NU: usize> Plan<NX, NU> {
+    /// True when the policy and trajectory are finite and non-empty.
+    pub fn is_finite(&self) -> bool {
+        !self.policy.is_empty()
+            && self.policy.times().iter().all(|t| t.is_finite())
+            && self
+                .policy
+                .feedforward()
+                .iter()
+                .all(|u| u.iter().all(|v| v.is_finite()))
+            && self
+                .policy
+                .gains()
+                .iter()
+                .all(|k| k.iter().all(|v| v.is_finite()))
+            && self
+                .trajectory
+                .states
+                .iter()
+                .all(|x| x.iter().all(|v| v.is_finite()))
+    }
+}
+
+/// The MPC: a solver, the problem whose horizon it moves, and the last valid plan.
+pub struct Mpc<Sys, const NX: usize, const NU: usize> {
+    settings: MpcSettings,
+    solver: Slq<NX, NU>,
+    /// Whether the solver holds the warm (per-call) settings rather than the first call's.
+    warm_settings: bool,
+    problem: Problem<Sys>,
+    last: Option<Arc<Plan<NX, NU>>>,
+    warm: Policy<NX, NU>,
+    calls: u64,
+}
+
+impl<Sys, const NX: usize, const NU: usize> Mpc<Sys, NX, NU>
+where
+    Sys: GaitedSystem<NX, NU>,
+{
+    /// An MPC for `system` with validated settings (the solver's pools are created here).
+    pub fn new(system: Sys, settings: MpcSettings) -> Result<Self, MpcError> {
+        settings.validate()?;
+        let solver_error = |source| MpcError::Solver { t: 0.0, source };
+        let solver = Slq::new(settings.solver_settings(true)).map_err(solver_error)?;
+        let tf = system.horizon_end(0.0, settings.modes_ahead + 1);
+        let schedule = system
+            .mode_schedule(0.0, tf)
+            .map_err(|source| MpcError::Horizon { t: 0.0, source })?;
+        let problem = Problem::new(system, schedule, tf)?;
+        Ok(Self {
+            settings,
+            solver,
+            warm_settings: false,
+            problem,
+            last: None,
+            warm: Policy::default(),
+            calls: 0,
+        })
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &MpcSettings {
+        &self.settings
+    }
+
+    /// The model (e.g. to read its goal).
+    pub fn system(&self) -> &Sys {
+        &self.problem.system
+    }
+
+    /// The model, to change between calls (goal, gait schedule).
+    pub fn system_mut(&mut self) -> &mut Sys {
+        &mut self.problem.system
+    }
+
+    /// The last valid plan.
+    pub fn last_plan(&self) -> Option<&Arc<Plan<NX, NU>>> {
+        self.last.as_ref()
+    }
+
+    /// Calls so far (failed ones included).
+    pub fn calls(&self) -> u64 {
+        self.calls
+    }
+
+    /// The final time of the horizon for a measurement at `t`.
+    pub fn horizon_end(&self, t: f64) -> f64 {
+        self.problem
+            .system
+            .horizon_end(t, self.settings.modes_ahead + 1)
+    }
+
+    /// One MPC call from the measurement `(t, x₀)` (see the [module docs](self)). On error
+    /// the last valid plan is kept and returned by [`last_plan`](Self::last_plan).
+    pub fn advance(
+        &mut self,
+        t: f64,
+        x0: &SVector<f64, NX>,
+    ) -> Result<Arc<Plan<NX, NU>>, MpcError> {
+        let call = self.calls;
+        self.calls += 1;
+        if !(t.is_finite() && x0.iter().all(|v| v.is_finite())) {
+            return Err(MpcError::NonFiniteMeasurement { t });
+        }
+        let clock = Instant::now();
+        let tf = self.horizon_end(t);
+        let schedule = self
+            .problem
+            .system
+            .mode_schedule(t, tf)
+            .map_err(|source| MpcError::Horizon { t, source })?;
+        self.problem.set_horizon(schedule, tf)?;
+        // The first call (or the first after `reset`) iterates more, from the operating point;
+        // the settings change in place, without rebuilding the solver or its pool.
+        let warm = self.last.is_some();
+        if warm != self.warm_settings {
+            self.solver
+                .update_settings(self.settings.solver_settings(!warm))
+                .map_err(|source| MpcError::Solver { t, source })?;
+            self.warm_settings = warm;
+        }
+        let sys = &self.problem.system;
+        let result = match &self.last {
+            Some(prev) => match extend_policy(&prev.policy, &prev.trajectory, &self.problem) {
+                Some(p) => {
+                    self.warm = p;
+                    self.solver
+                        .solve_from(&self.problem, t, x0, Start::Policy(&self.warm))
+                }
+                None => return Err(MpcError::NonFinitePlan { t }),
+            },
+            None => {
+                let op = |t: f64, mode: Mode| sys.operating_input(t, mode);
+                self.solver
+                    .solve_from(&self.problem, t, x0, Start::Operating(&op))
+            }
+        };
+        let sol = result.map_err(|source| MpcError::Solver { t, source })?;
+        let last_it = sol.iterations.last().copied().unwrap_or_default();
+        let plan = Plan {
+            call,
+            t0: t,
+            tf,
+            policy: sol.policy.clone(),
+            trajectory: sol.trajectory.clone(),
+            status: sol.status,
+            cost: sol.cost,
+            ise_state_input: sol.ise_state_input,
+            iterations: sol.iterations.len(),
+            alpha: last_it.alpha,
+            partitioned: last_it.partitioned,
+            solve_ms: clock.elapsed().as_secs_f64() * 1e3,
+        };
+        if !plan.is_finite() {
+            return Err(MpcError::NonFinitePlan { t });
+        }
+        if let Some(d) = self.settings.deadline_s {
+            if plan.solve_ms > d * 1e3 {
+                return Err(MpcError::DeadlineMissed {
+                    t,
+                    elapsed_ms: plan.solve_ms,
+                    deadline_ms: d * 1e3,
+                });
+            }
+        }
+        let plan = Arc::new(plan);
+        self.last = Some(Arc::clone(&plan));
+        Ok(plan)
+    }
+}
+
+/// The warm-start policy for `problem`'s horizon: `prev` where it is defined, and past its end
+/// each further mode of the schedule
+/// - copied from one gait period `T` earlier when `prev` covers that interval in the same mode
+///   (a periodic warm start: the trot's next LF-RH phase starts from the last one's policy),
+///   with the feedforward shifted so that the feedback acts around the state the plan
+///   `traj` had moved to ([`GaitedSystem::periodic_offset`]: `u = u_ff + K (x − Δ)`);
+/// - otherwise the mode's operating input, held, without feedback.
+///
+/// A repeated grid time at the old end makes the switch exact (the policy's right side holds
+/// there). `None` only if `prev` is invalid (it cannot be, coming from the solver).
+pub fn extend_policy<Sys, const NX: usize, const NU: usize>(
+    prev: &Policy<NX, NU>,
+    traj: &Trajectory<NX, NU>,
+    problem: &Problem<Sys>,
+) -> Option<Policy<NX, NU>>
+where
+    Sys: GaitedSystem<NX, NU>,
+{
+    let tf = problem.final_time();
+    let end = prev.times().last().copied()?;
+    let begin = prev.times().first().copied()?;
+    if end >= tf - 1e-12 {
+        return Some(prev.clone());
+    }
+    let mut times = prev.times().to_vec();
+    let mut ff = prev.feedforward().to_vec();
+    let mut gains = prev.gains().to_vec();
+    let mut modes = prev.modes().to_vec();
+    let sys = &problem.system;
+    for (_, mode, a, b) in problem.schedule().intervals(end, tf) {
+        let eps = 1e-9 * (1.0 + a.abs());
+        let periodic = sys.gait_period(a).filter(|&p| {
+            a - p >= begin - eps
+                && b - p <= end + eps
+                && prev.mode_at(a - p + eps, false) == mode
+                && prev.mode_at(b - p - eps, true) == mode
+        });
+        match periodic {
+            Some(p) => {
+                let shift = if traj.is_empty() {
+                    SVector::zeros()
+                } else {
+                    sys.periodic_offset(&traj.state_at(end), &traj.state_at(end - p))
+                };
+                let mut push = |t: f64, left: bool| {
+                    let k = prev.gain_at(t - p, left);
+                    times.push(t);
+                    ff.push(prev.feedforward_at(t - p, left) - k * shift);
+                    gains.push(k);
+                    modes.push(mode);
+                };
+                push(a, false);
+                for &t in prev.times() {
+                    if t > a - p + eps && t < b - p - eps {
+                        push(t + p, false);
+                    }
+                }
+                push(b, true);
+            }
+            None => {
+                let u = sys.operating_input(a, mode);
+                for t in [a, b] {
+                    times.push(t);
+                    ff.push(u);
+                    gains.push(SMatrix::zeros());
+                    modes.push(mode);
+                }
+            }
+        }
+    }
+    Policy::new(times, ff, gains, modes)
+        .and_then(|p| p.with_projection(prev.projection()))
+        .ok()
+}
+
+/// Lines 16–17 of Algorithm 2 on their own: the policy with the gains of `policy` and the
+/// feedforward reset around the rollout `traj` of it from a new initial state,
+/// `u_ff(t_k) = ū(t_k) − K(t_k) x̄(t_k)` on the rollout's grid. Along `traj` it reproduces the
+/// rollout's inputs; off it, `u = ū + K (x − x̄)`.
+pub fn feedback_corrected<const NX: usize, const NU: usize>(
+    policy: &Policy<NX, NU>,
+    traj: &Trajectory<NX, NU>,
+) -> Result<Policy<NX, NU>, ocs_core::PolicyError> {
+    let mut ff = Vec::with_capacity(traj.len());
+    let mut gains = Vec::with_capacity(traj.len());
+    for k in 0..traj.len() {
+        // At a repeated time (a switch) the first point is the left limit.
+        let left = k + 1 < traj.len() && traj.times[k + 1] == traj.times[k];
+        let g = policy.gain_at(traj.times[k], left);
+        ff.push(traj.inputs[k] - g * traj.states[k]);
+        gains.push(g);
+    }
+    Policy::new(traj.times.clone(), ff, gains, traj.modes.clone())?
+        .with_projection(policy.projection())
+}

@@ -1,0 +1,309 @@
+//! MPC settings: one plain struct, loadable from TOML together with the model and the gait.
+
+use ocs_core::slq::SettingsError;
+use ocs_core::{BackwardPass, SlqSettings};
+use ocs_models::legged::{Gait, HyqError, HyqSettings};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+/// Which backward pass the MPC's solver runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolverKind {
+    /// Sequential backward pass (SLQ).
+    #[default]
+    Slq,
+    /// Partitioned backward pass (FastSLQ), one partition per mode.
+    FastSlq,
+}
+
+/// Settings of the MPC (Algorithm 2) and of the closed loop around it.
+///
+/// Settings the MPC keeps fixed between calls, by design: the solver's state-only penalty ρ
+/// (each call runs `iterations_per_call` iterations from `slq.state_penalty`, so with one
+/// iteration ρ never grows; HyQ has no state-only constraints) and the inequality method and
+/// its barrier parameters (`slq.inequality`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MpcSettings {
+    /// Complete modes in the horizon after the current one, `n`: the final time is the
+    /// `(n + 1)`-th switching time from now, so the horizon spans between `nΔt` and
+    /// `(n + 1)Δt`. Default 2 (0.8–1.2 s for the 0.4 s trot).
+    pub modes_ahead: usize,
+    /// SLQ iterations per MPC call (real-time iteration: 1). Default 1.
+    pub iterations_per_call: usize,
+    /// Iterations of the first call, which starts from the operating point (each mode's
+    /// gravity-compensating input) instead of a previous policy. Default 10.
+    pub initial_iterations: usize,
+    /// Solver: SLQ or FastSLQ. Default SLQ.
+    pub solver: SolverKind,
+    /// Solver threads (0 = all cores). Default 1.
+    pub threads: usize,
+    /// Simulated clock: MPC calls per second of simulated time. Default 60 (the paper's
+    /// rate with four threads).
+    pub mpc_rate_hz: f64,
+    /// Simulated clock: the modelled computation delay, from the measurement to the moment the
+    /// controller may use the policy computed from it \[s\]. Default 0.015 (one call at 60 Hz
+    /// takes about this long).
+    pub delay_s: f64,
+    /// Controller rate: how often `u = u_ff(t) + K(t) x` is re-evaluated (the plant holds the
+    /// input in between) \[Hz\]. Default 1000; the paper's tracking runs at 250.
+    pub control_rate_hz: f64,
+    /// Plant integration step \[s\]. Default 0.001 (1 kHz).
+    pub sim_dt: f64,
+    /// Wall-time budget of one call \[s\]: the solver's `time_limit` (it ends the solve with
+    /// `Status::MaxTime` when an iteration would not fit), and a call that still takes longer
+    /// is discarded (a deadline miss; the last valid policy stays). `None`: no deadline.
+    /// Default `None` (a simulated run must not depend on the machine's speed).
+    pub deadline_s: Option<f64>,
+    /// Largest forward-pass step of the MPC's solver \[s\] (it sets the time grid): coarser is
+    /// cheaper per iteration. Overrides `slq.forward.max_step`. Default 0.01.
+    pub forward_max_step: f64,
+    /// The remaining solver settings. `max_iterations`, `backward_pass`, `threads` and
+    /// `forward.max_step` are overridden by the fields above.
+    pub slq: SlqSettings,
+}
+
+impl Default for MpcSettings {
+    fn default() -> Self {
+        Self {
+            modes_ahead: 2,
+            iterations_per_call: 1,
+            initial_iterations: 10,
+            solver: SolverKind::Slq,
+            threads: 1,
+            mpc_rate_hz: 60.0,
+            delay_s: 0.015,
+            control_rate_hz: 1000.0,
+            sim_dt: 0.001,
+            deadline_s: None,
+            forward_max_step: 0.01,
+            slq: SlqSettings::default(),
+        }
+    }
+}
+
+/// An invalid MPC setting or configuration file.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum MpcSettingsError {
+    /// A field is out of range.
+    #[error("setting `{field}` {reason}")]
+    Invalid {
+        /// The field, dotted from the MPC settings (e.g. `mpc_rate_hz`).
+        field: &'static str,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// The solver settings derived from these are invalid.
+    #[error("solver settings (`slq`): {0}")]
+    Solver(#[from] SettingsError),
+    /// The model settings are invalid.
+    #[error("model settings (`model`): {0}")]
+    Model(#[from] HyqError),
+    /// The TOML text does not parse.
+    #[error("MPC configuration TOML: {0}")]
+    Toml(String),
+    /// A file could not be read.
+    #[error("cannot read {path}: {message}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        message: String,
+    },
+}
+
+impl MpcSettings {
+    /// Checks every field; the error names the first invalid one.
+    pub fn validate(&self) -> Result<(), MpcSettingsError> {
+        let bad = |field, reason| Err(MpcSettingsError::Invalid { field, reason });
+        if self.modes_ahead == 0 {
+            return bad("modes_ahead", "must be at least 1");
+        }
+        if self.iterations_per_call == 0 {
+            return bad("iterations_per_call", "must be at least 1");
+        }
+        if self.initial_iterations == 0 {
+            return bad("initial_iterations", "must be at least 1");
+        }
+        if !(self.mpc_rate_hz.is_finite() && self.mpc_rate_hz > 0.0) {
+            return bad("mpc_rate_hz", "must be finite and positive");
+        }
+        if !(self.delay_s.is_finite() && self.delay_s >= 0.0) {
+            return bad("delay_s", "must be finite and non-negative");
+        }
+        if !(self.control_rate_hz.is_finite() && self.control_rate_hz > 0.0) {
+            return bad("control_rate_hz", "must be finite and positive");
+        }
+        if !(self.sim_dt.is_finite() && self.sim_dt > 0.0 && self.sim_dt <= 0.01) {
+            return bad("sim_dt", "must be in (0, 0.01] s");
+        }
+        if self.control_rate_hz * self.sim_dt > 1.0 + 1e-9 {
+            return bad(
+                "control_rate_hz",
+                "must not exceed the plant rate 1 / sim_dt",
+            );
+        }
+        if let Some(d) = self.deadline_s {
+            if !(d.is_finite() && d > 0.0) {
+                return bad("deadline_s", "must be finite and positive when given");
+            }
+        }
+        if !(self.forward_max_step.is_finite() && self.forward_max_step > 0.0) {
+            return bad("forward_max_step", "must be finite and positive");
+        }
+        self.solver_settings(false).validate()?;
+        Ok(())
+    }
+
+    /// The solver settings of a call: the first (from the operating point) or a warm one.
+    pub fn solver_settings(&self, first: bool) -> SlqSettings {
+        let mut s = self.slq.clone();
+        s.max_iterations = if first {
+            self.initial_iterations
+        } else {
+            self.iterations_per_call
+        };
+        s.backward_pass = match self.solver {
+            SolverKind::Slq => BackwardPass::Sequential,
+            SolverKind::FastSlq => BackwardPass::Partitioned,
+        };
+        s.threads = self.threads;
+        s.forward.max_step = self.forward_max_step;
+        if self.deadline_s.is_some() {
+            s.time_limit = self.deadline_s;
+        }
+        s
+    }
+}
+
+/// A whole closed-loop configuration: MPC settings, the model's settings (weights) and the
+/// gait, in one TOML file with the tables `[mpc]`, `[model]` and `[gait]` (each optional).
+///
+/// ```
+/// let cfg = ocs_mpc::MpcConfig::from_toml_str(r#"
+/// [mpc]
+/// modes_ahead = 3
+/// [model.weights.state]
+/// scale = 10.0
+/// orientation = [100.0, 100.0, 100.0]
+/// position = [0.0, 0.0, 100.0]
+/// angular_velocity = [10.0, 10.0, 10.0]
+/// linear_velocity = [0.0, 0.0, 0.0]
+/// joints = [10.0, 10.0, 10.0]
+/// [[gait.phases]]
+/// contacts = ["lf", "rh"]
+/// duration = 0.3
+/// [[gait.phases]]
+/// contacts = ["rf", "lh"]
+/// duration = 0.3
+/// "#)?;
+/// assert_eq!(cfg.mpc.modes_ahead, 3);
+/// assert!((cfg.gait.cycle_duration() - 0.6).abs() < 1e-12);
+/// # Ok::<(), ocs_mpc::MpcSettingsError>(())
+/// ```
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MpcConfig {
+    /// MPC and loop settings.
+    pub mpc: MpcSettings,
+    /// HyQ model and cost settings.
+    pub model: HyqSettings,
+    /// The gait the horizon appends modes from. Default the 0.4 s trot.
+    pub gait: Gait,
+}
+
+impl Default for MpcConfig {
+    fn default() -> Self {
+        Self {
+            mpc: MpcSettings::default(),
+            model: HyqSettings::default(),
+            gait: Gait::trot(),
+        }
+    }
+}
+
+impl MpcConfig {
+    /// Validates the MPC and model settings (a [`Gait`] is valid by construction, also when
+    /// deserialised).
+    pub fn validate(&self) -> Result<(), MpcSettingsError> {
+        self.mpc.validate()?;
+        self.model.validate()?;
+        Ok(())
+    }
+
+    /// Parses a configuration (omitted fields keep their defaults) and validates it.
+    pub fn from_toml_str(text: &str) -> Result<Self, MpcSettingsError> {
+        let c: Self = toml::from_str(text).map_err(|e| MpcSettingsError::Toml(e.to_string()))?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Reads a configuration file.
+    pub fn from_toml_file(path: impl AsRef<Path>) -> Result<Self, MpcSettingsError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| MpcSettingsError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_toml_str(&text)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_round_trip_through_toml() {
+        let c = MpcConfig::default();
+        c.validate().unwrap();
+        let text = toml::to_string(&c).unwrap();
+        assert_eq!(MpcConfig::from_toml_str(&text).unwrap(), c);
+        assert_eq!(MpcConfig::from_toml_str("").unwrap(), c);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        for (toml, field) in [
+            ("[mpc]\nmodes_ahead = 0", "modes_ahead"),
+            ("[mpc]\nmpc_rate_hz = -1.0", "mpc_rate_hz"),
+            ("[mpc]\ndelay_s = nan", "delay_s"),
+            ("[mpc]\ncontrol_rate_hz = 5000.0", "control_rate_hz"),
+            ("[mpc]\ndeadline_s = 0.0", "deadline_s"),
+            ("[mpc]\niterations_per_call = 0", "iterations_per_call"),
+        ] {
+            let e = MpcConfig::from_toml_str(toml).unwrap_err();
+            assert!(
+                matches!(e, MpcSettingsError::Invalid { field: f, .. } if f == field),
+                "{toml}: {e}"
+            );
+        }
+        let e = MpcConfig::from_toml_str("[mpc.slq]\nmax_iterations = 0\n[mpc]\n");
+        assert!(e.is_err());
+        let e = MpcConfig::from_toml_str("[model]\ngravity = -1.0").unwrap_err();
+        assert!(e.to_string().contains("gravity"), "{e}");
+        assert!(matches!(
+            MpcConfig::from_toml_str("[mpc]\nunknown = 1"),
+            Err(MpcSettingsError::Toml(_))
+        ));
+    }
+
+    #[test]
+    fn solver_settings_follow_the_mpc_fields() {
+        let s = MpcSettings {
+            solver: SolverKind::FastSlq,
+            threads: 3,
+            forward_max_step: 0.02,
+            ..MpcSettings::default()
+        };
+        let first = s.solver_settings(true);
+        let warm = s.solver_settings(false);
+        assert_eq!(first.max_iterations, 10);
+        assert_eq!(warm.max_iterations, 1);
+        assert_eq!(warm.backward_pass, BackwardPass::Partitioned);
+        assert_eq!(warm.threads, 3);
+        assert_eq!(warm.forward.max_step, 0.02);
+    }
+}
