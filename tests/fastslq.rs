@@ -283,7 +283,7 @@ fn fastslq_solves_what_slq_solves_with_every_setting() {
                     // up to 4.6 % apart with the Hamiltonian, 0.9 % with Gauss-Newton).
                     let tolerance = match inequality {
                         InequalityMethod::RelaxedBarrier { .. } => 1e-3,
-                        InequalityMethod::Projection { .. } => 5e-2,
+                        _ => 5e-2,
                     };
                     assert!(rel < tolerance, "SLQ {} vs FastSLQ {}", slq.cost, fast.cost);
                 }

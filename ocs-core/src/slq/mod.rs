@@ -23,7 +23,7 @@ mod settings;
 
 pub use settings::{
     BackwardPass, HessianApproximation, InequalityMethod, LineSearchSettings, PartitionSettings,
-    SettingsError, SlqSettings,
+    SettingsError, SlqSettings, StateConstraintMethod,
 };
 
 use crate::fastslq::{self, Partition};
@@ -571,7 +571,9 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
 fn input_projection(settings: &SlqSettings) -> InputProjection {
     match settings.inequality {
         InequalityMethod::Projection { max_passes } => InputProjection::Inequalities { max_passes },
-        InequalityMethod::RelaxedBarrier { .. } => InputProjection::None,
+        InequalityMethod::RelaxedBarrier { .. } | InequalityMethod::AugmentedLagrangian { .. } => {
+            InputProjection::None
+        }
     }
 }
 

@@ -258,7 +258,7 @@ where
     *summary = RolloutSummary::default();
     let passes = projection_passes.unwrap_or(match settings.inequality {
         InequalityMethod::Projection { max_passes } => max_passes,
-        InequalityMethod::RelaxedBarrier { .. } => 0,
+        InequalityMethod::RelaxedBarrier { .. } | InequalityMethod::AugmentedLagrangian { .. } => 0,
     });
     let barrier = settings.inequality.barrier();
     let mut y = Augmented {

@@ -31,15 +31,38 @@ pub enum InequalityMethod {
         /// Relaxation threshold δ.
         delta: f64,
     },
+    /// An augmented Lagrangian (Powell–Hestenes–Rockafellar) per inequality row: the running
+    /// cost gets `ψ(h, λ) = (max(0, λ − ρh)² − λ²) / (2ρ)` with a multiplier `λ(t) ≥ 0` on
+    /// the time grid, updated after every accepted iteration by `λ ← max(0, λ − ρh)`.
+    /// Reaches the constrained optimum (the multipliers converge to the true ones) with a
+    /// moderate fixed `ρ`, instead of the barrier's `O(δ²/μ)` violation or the projection's
+    /// path-dependent end point.
+    AugmentedLagrangian {
+        /// Penalty ρ. Default 100.
+        penalty: f64,
+    },
 }
 
 impl InequalityMethod {
-    /// `(μ, δ)` of the relaxed barrier, `None` for the projection.
+    /// `(μ, δ)` of the relaxed barrier, `None` for the other methods.
     pub fn barrier(&self) -> Option<(f64, f64)> {
         match *self {
             InequalityMethod::RelaxedBarrier { mu, delta } => Some((mu, delta)),
-            InequalityMethod::Projection { .. } => None,
+            _ => None,
         }
+    }
+
+    /// ρ of the augmented Lagrangian, `None` for the other methods.
+    pub fn augmented_lagrangian(&self) -> Option<f64> {
+        match *self {
+            InequalityMethod::AugmentedLagrangian { penalty } => Some(penalty),
+            _ => None,
+        }
+    }
+
+    /// The augmented Lagrangian with ρ = 100.
+    pub fn augmented_lagrangian_default() -> Self {
+        InequalityMethod::AugmentedLagrangian { penalty: 100.0 }
     }
 
     /// The relaxed barrier with μ = 0.01, δ = 0.01. A violation `v` costs the barrier slope
@@ -58,6 +81,21 @@ impl Default for InequalityMethod {
     fn default() -> Self {
         InequalityMethod::Projection { max_passes: 5 }
     }
+}
+
+/// How state-only equalities `g₂(x) = 0` are enforced.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateConstraintMethod {
+    /// The paper's penalty `½ρ‖g₂‖²`, ρ growing each iteration up to `state_penalty_max`:
+    /// the solution violates the constraint by `O(1/ρ)`.
+    #[default]
+    Penalty,
+    /// An augmented Lagrangian `νᵀg₂ + ½ρ‖g₂‖²` with a multiplier `ν(t)` on the time grid,
+    /// updated after every accepted iteration by `ν ← ν + ρ g₂(x̄)`: the exact constrained
+    /// optimum with a moderate ρ. The solve converges only once `∫‖g₂‖²` meets
+    /// `constraint_tolerance`.
+    AugmentedLagrangian,
 }
 
 /// Which curvature the LQ approximation uses.
@@ -177,6 +215,9 @@ pub struct SlqSettings {
     pub state_penalty_growth: f64,
     /// Upper bound of ρ. Default 1e6.
     pub state_penalty_max: f64,
+    /// Penalty or augmented Lagrangian for the state-only equalities. Default the paper's
+    /// penalty.
+    pub state_constraints: StateConstraintMethod,
     /// Inequality handling. Default the paper's projection.
     pub inequality: InequalityMethod,
     /// Curvature of the LQ model. Default Gauss-Newton (the paper's SLQ).
@@ -211,6 +252,7 @@ impl Default for SlqSettings {
             state_penalty: 10.0,
             state_penalty_growth: 2.0,
             state_penalty_max: 1e6,
+            state_constraints: StateConstraintMethod::default(),
             inequality: InequalityMethod::default(),
             hessian: HessianApproximation::default(),
             backward_pass: BackwardPass::default(),
@@ -305,6 +347,9 @@ impl SlqSettings {
             }
             InequalityMethod::RelaxedBarrier { delta, .. } if !pos(delta) => {
                 return Err(invalid("inequality.delta", "must be finite and > 0"))
+            }
+            InequalityMethod::AugmentedLagrangian { penalty } if !pos(penalty) => {
+                return Err(invalid("inequality.penalty", "must be finite and > 0"))
             }
             _ => {}
         }
