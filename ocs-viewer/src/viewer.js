@@ -134,10 +134,10 @@
     }
 
     // ---- camera and projection ---------------------------------------------------------------
-    var DEFAULT_CAM = { az: 1.05, el: 0.27, dist: 3.0 };
+    var DEFAULT_CAM = { az: -1.1, el: 0.27, dist: 3.0 };
     var cam = { az: DEFAULT_CAM.az, el: DEFAULT_CAM.el, dist: DEFAULT_CAM.dist, target: [0, 0, 0.3] };
     var FOV = 40 * Math.PI / 180, NEAR = 0.05;
-    var LIGHT = unit([0.35, 0.5, 1.0]);
+    var LIGHT = unit([0.3, -0.55, 1.0]);
     var eye, fwd, right, up, focal, cx, cy;
     function setupView(w, h) {
       var ce = Math.cos(cam.el);
@@ -503,9 +503,13 @@
         if (c[2] > NEAR) {
           var p = proj(c);
           ctx.font = '600 12px system-ui, sans-serif';
-          ctx.fillStyle = '#b01e1e';
           ctx.textAlign = 'center';
-          ctx.fillText(pushLabel[1], p[0], p[1] - 10);
+          ctx.lineJoin = 'round';
+          ctx.lineWidth = 3;
+          ctx.strokeStyle = 'rgba(255,255,255,0.85)';
+          ctx.strokeText(pushLabel[1], p[0], p[1] - 12);
+          ctx.fillStyle = '#b01e1e';
+          ctx.fillText(pushLabel[1], p[0], p[1] - 12);
         }
       }
       updateReadout(P, pi);
