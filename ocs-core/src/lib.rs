@@ -3,7 +3,6 @@
 
 pub mod ad;
 pub mod check;
-pub(crate) mod fastslq;
 pub mod integrate;
 pub mod problem;
 pub mod scalar;

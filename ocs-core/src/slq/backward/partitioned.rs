@@ -21,11 +21,12 @@
 //! sequential: integrating the dynamics is inherently so, and the line search already runs
 //! several rollouts at once.
 
+use super::backward_range;
 use crate::integrate::OdeState;
 use crate::integrate::{IntegrationStats, Integrator};
 use crate::problem::{ModeSchedule, SwitchedSystem, TerminalQuadratic};
 use crate::slq::riccati::{ProjectedLq, RiccatiState};
-use crate::slq::{backward_range, PartitionSettings, SlqSettings, SolverError};
+use crate::slq::{PartitionSettings, SlqSettings, SolverError};
 use crate::trajectory::{Trajectory, ValueFunction};
 use nalgebra::SVector;
 use std::time::Instant;

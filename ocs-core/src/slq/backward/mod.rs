@@ -1,0 +1,84 @@
+//! The backward pass (Algorithm 1, lines 23–26): the Riccati-like equations of
+//! [`riccati`](super::riccati) solved backward over the nominal's time grid, in its forms side
+//! by side:
+//!
+//! - [`sequential`]: one sweep from the final time to the start with the adaptive integrator
+//!   (SLQ);
+//! - [`partitioned`]: FastSLQ's partitions integrated at the same time, each from the previous
+//!   value function at its end (section II-B).
+//!
+//! [`backward_pass`] picks the form and completes `s₀` with the nominal cost-to-go; the
+//! controller update (lines 31–32) follows in the solver.
+
+pub(crate) mod partitioned;
+pub(crate) mod sequential;
+
+use super::{SlqSettings, SolverError, Workspace};
+use crate::integrate::IntegrationStats;
+use crate::problem::SwitchedSystem;
+use crate::slq::riccati::RiccatiState;
+use crate::trajectory::ValueFunction;
+use partitioned as fastslq;
+pub(crate) use sequential::backward_range;
+
+/// The backward pass over the whole grid, sequential or partitioned (from `previous`, the
+/// last recorded value function), starting from `end` at the final time; completes `s₀`
+/// with the nominal cost-to-go.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn backward_pass<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    settings: &SlqSettings,
+    ws: &mut Workspace<NX, NU>,
+    previous: &ValueFunction<NX>,
+    end: &RiccatiState<NX>,
+    n: usize,
+    partitioned: bool,
+    rho: f64,
+) -> Result<(IntegrationStats, f64), SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let traj = &ws.nominal.traj;
+    let stats = if partitioned {
+        let nominal = &ws.nominal;
+        fastslq::boundary_values(
+            &mut ws.partitions,
+            traj,
+            previous,
+            end,
+            settings.partitions.correct_boundaries,
+            |k| nominal.running_to_go(k, rho),
+        );
+        fastslq::run(
+            sys,
+            traj,
+            &ws.proj[..n],
+            &mut ws.partitions,
+            &mut ws.value[..n],
+            0,
+        )?
+    } else {
+        backward_range(
+            sys,
+            traj,
+            &ws.proj[..n],
+            &mut ws.value[..n],
+            &mut ws.backward,
+            &mut ws.interp,
+            &mut ws.terminal,
+            0,
+            n - 1,
+            end,
+        )?
+    };
+    let mismatch = if partitioned {
+        fastslq::boundary_mismatch(&ws.partitions, &ws.value[..n])
+    } else {
+        0.0
+    };
+    // The nominal cost-to-go completes s₀ (see `riccati`).
+    for (k, v) in ws.value[..n].iter_mut().enumerate() {
+        v.s0 += ws.nominal.running_to_go(k, rho);
+    }
+    Ok((stats, mismatch))
+}
