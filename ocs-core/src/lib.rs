@@ -4,6 +4,7 @@
 pub mod ad;
 pub mod check;
 pub mod integrate;
+pub mod lqr;
 pub mod problem;
 pub mod scalar;
 pub mod slq;
@@ -11,6 +12,7 @@ pub mod trajectory;
 
 pub use check::{check_derivatives, DerivativeReport, EvalPoint};
 pub use integrate::{IntegratorError, IntegratorSettings, Method};
+pub use lqr::{care, care_projected, CareSettings, CareSolution, CareSolver, CareStart, LqrError};
 pub use problem::{
     ConstraintCapacities, ConstraintValues, ConstraintVec, CostQuadratic, FlowLinear, InequalityLq,
     LqPoint, Mode, ModeSchedule, ModelError, Problem, ProblemError, ScheduleError, StateEqualityLq,
