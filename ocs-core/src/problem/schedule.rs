@@ -27,7 +27,7 @@ pub enum ScheduleError {
         events: usize,
     },
     /// A switching time is NaN or infinite.
-    #[error("switching time {index} is not finite ({time})")]
+    #[error("switching time {index} is not finite ({time:e})")]
     NonFinite {
         /// Index of the offending switching time.
         index: usize,
@@ -35,7 +35,7 @@ pub enum ScheduleError {
         time: f64,
     },
     /// Switching times must increase strictly.
-    #[error("switching times must increase strictly: t[{index}] = {time} follows {previous}")]
+    #[error("switching times must increase strictly: t[{index}] = {time:e} follows {previous:e}")]
     NotIncreasing {
         /// Index of the offending switching time.
         index: usize,
@@ -44,6 +44,39 @@ pub enum ScheduleError {
         /// The switching time before it.
         previous: f64,
     },
+    /// A schedule was asked for on a window `[t0, tf]` with a NaN or infinite end.
+    #[error("the window [{t0:e}, {tf:e}] of a mode schedule must have finite ends")]
+    NonFiniteWindow {
+        /// Start of the window.
+        t0: f64,
+        /// End of the window.
+        tf: f64,
+    },
+    /// A window holds more phases (mode intervals before merging) than a schedule is built
+    /// from, e.g. a gait with microsecond phases over hours.
+    #[error("the window [{t0:e}, {tf:e}] holds more than {limit} phases")]
+    TooManyPhases {
+        /// Start of the window.
+        t0: f64,
+        /// End of the window.
+        tf: f64,
+        /// The most phases a window may hold.
+        limit: usize,
+    },
+    /// Phases are too short for the time resolution at this time (a gait of short phases
+    /// queried very far from `t = 0`), so the schedule would lose or misorder switches.
+    #[error(
+        "at t = {time:e} a phase of {duration:e} s is not resolvable (time resolution \
+         {resolution:e} s)"
+    )]
+    Unresolvable {
+        /// Where.
+        time: f64,
+        /// The phase duration (as computed there; ≤ 0 when rounding misordered boundaries).
+        duration: f64,
+        /// The resolution at `time`.
+        resolution: f64,
+    },
 }
 
 /// A predefined mode sequence `σ_0 … σ_{I−1}` with switching times `t_1 < … < t_{I−1}`.
@@ -51,10 +84,37 @@ pub enum ScheduleError {
 /// Mode `σ_i` is active on `[t_i, t_{i+1})`; the first mode extends to −∞ and the last to +∞, so
 /// a schedule can be queried at any time and a problem's horizon `[t_0, t_f]` may start or end
 /// anywhere in it. At a switching time the *new* mode is active (right-continuous).
+///
+/// Deserialises through [`ModeSchedule::new`], so a file cannot build a schedule `new` refuses.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "ModeScheduleFile", into = "ModeScheduleFile")]
 pub struct ModeSchedule {
     modes: Vec<Mode>,
     event_times: Vec<f64>,
+}
+
+/// The file form of a [`ModeSchedule`]: the same fields, checked by `new` on the way in.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ModeScheduleFile {
+    modes: Vec<Mode>,
+    event_times: Vec<f64>,
+}
+
+impl TryFrom<ModeScheduleFile> for ModeSchedule {
+    type Error = ScheduleError;
+    fn try_from(f: ModeScheduleFile) -> Result<Self, ScheduleError> {
+        ModeSchedule::new(f.modes, f.event_times)
+    }
+}
+
+impl From<ModeSchedule> for ModeScheduleFile {
+    fn from(s: ModeSchedule) -> Self {
+        ModeScheduleFile {
+            modes: s.modes,
+            event_times: s.event_times,
+        }
+    }
 }
 
 impl ModeSchedule {
@@ -214,6 +274,30 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(msg.contains("2 modes need 1 switching times"), "{msg}");
+    }
+
+    #[test]
+    fn deserialisation_checks_like_new() {
+        let ok: ModeSchedule = toml::from_str("modes = [1, 2]\nevent_times = [0.5]").unwrap();
+        assert_eq!(
+            ok,
+            ModeSchedule::new(vec![Mode(1), Mode(2)], vec![0.5]).unwrap()
+        );
+        let text = toml::to_string(&ok).unwrap();
+        assert_eq!(toml::from_str::<ModeSchedule>(&text).unwrap(), ok);
+        for (bad, expected) in [
+            ("modes = []\nevent_times = []", "at least one mode"),
+            ("modes = [0]\nevent_times = [1.0]", "1 modes need 0"),
+            (
+                "modes = [0, 1, 2]\nevent_times = [2.0, 1.0]",
+                "increase strictly",
+            ),
+            ("modes = [0, 1]\nevent_times = [nan]", "not finite"),
+            ("modes = [0]\nevent_times = []\nx = 1", "unknown field"),
+        ] {
+            let e = toml::from_str::<ModeSchedule>(bad).unwrap_err().to_string();
+            assert!(e.contains(expected), "{bad}: {e}");
+        }
     }
 
     #[test]

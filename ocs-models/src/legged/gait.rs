@@ -24,6 +24,19 @@
 //! `1e-9·max(1, |t|)` of `t0` or `tf` count as the window's ends, so that a window from or to
 //! a computed switching time (`0.2 + 0.4` is not `0.6`) has no sliver intervals.
 //!
+//! # Numeric range
+//! Times and cycle counts are `f64` (a cycle index never saturates or wraps). The rounding
+//! tolerance `1e-9·max(1, |t|)` above grows with `|t|`; where it reaches half the shortest
+//! phase of a gait that switches (the trot's 0.4 s phases: `|t| > 2·10⁸ s`, about six years;
+//! the standing trot's 0.05 s: `|t| > 2.5·10⁷ s`), [`GaitSchedule::mode_schedule`] fails with
+//! [`ScheduleError::Unresolvable`] instead of returning a schedule that lost switches, and the
+//! `f64` queries ([`GaitSchedule::phase_at`], ...) return the nearest representable answer. A window may hold at most
+//! [`GaitSchedule::MAX_WINDOW_PHASES`] phases ([`ScheduleError::TooManyPhases`]; segments whose
+//! phases all share one contact set count as one). [`GaitSchedule::phase_end_after`] counts
+//! any number of phases without a loop over them, and saturates at `+∞` only where the
+//! answer exceeds the `f64` range. (At `|t − start| / T` beyond the `f64` range, within a
+//! factor `T` of `f64::MAX`, the cycle index itself is `±∞` and so are the answers.)
+//!
 //! The model looks up each swing leg's current swing interval (lift-off and touch-down times)
 //! with [`GaitSchedule::swing_interval`]; an interval may span several phases and segments.
 //!
@@ -52,18 +65,24 @@ pub enum GaitError {
     #[error("a gait needs at least one phase")]
     NoPhases,
     /// A phase duration is not finite and positive.
-    #[error("phase {index} has duration {duration}; durations must be finite and positive")]
+    #[error("phase {index} has duration {duration:e}; durations must be finite and positive")]
     InvalidDuration {
         /// Index of the phase in its gait.
         index: usize,
         /// The duration given.
         duration: f64,
     },
+    /// The phase durations sum to infinity (each is finite, their sum is not).
+    #[error("the phase durations sum to {sum:e}; a gait cycle must have a finite duration")]
+    InfiniteCycle {
+        /// The sum, `+∞`.
+        sum: f64,
+    },
     /// A leg is listed twice in one phase's contacts.
     #[error("leg {0} is listed twice in one phase's contacts")]
     DuplicateLeg(Leg),
     /// A gait segment starts at a non-finite time.
-    #[error("gait segment {index} starts at {start}; start times must be finite")]
+    #[error("gait segment {index} starts at {start:e}; start times must be finite")]
     NonFiniteStart {
         /// Index of the segment.
         index: usize,
@@ -71,7 +90,9 @@ pub enum GaitError {
         start: f64,
     },
     /// Gait segments must start at strictly increasing times.
-    #[error("gait segment {index} starts at {start}, not after the previous one at {previous}")]
+    #[error(
+        "gait segment {index} starts at {start:e}, not after the previous one at {previous:e}"
+    )]
     StartNotIncreasing {
         /// Index of the segment.
         index: usize,
@@ -231,7 +252,7 @@ struct GaitFile {
 /// A periodic gait: a cycle of phases repeated forever (see the [module docs](self)).
 ///
 /// Validated on construction and on deserialisation: at least one phase, every duration finite
-/// and positive.
+/// and positive, and a finite cycle duration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "GaitFile", into = "GaitFile")]
 pub struct Gait {
@@ -271,6 +292,9 @@ impl Gait {
                 });
             }
             acc += p.duration;
+            if !acc.is_finite() {
+                return Err(GaitError::InfiniteCycle { sum: acc });
+            }
             ends.push(acc);
         }
         Ok(Self { phases, ends })
@@ -361,6 +385,13 @@ impl Gait {
         toml::to_string(self).unwrap_or_else(|e| unreachable!("gait serialises: {e}"))
     }
 
+    /// Whether every phase has the same contacts (then the gait never switches mode).
+    fn is_uniform(&self) -> bool {
+        self.phases
+            .iter()
+            .all(|p| p.contacts == self.phases[0].contacts)
+    }
+
     /// Start of phase `j` relative to the cycle start.
     fn phase_start(&self, j: usize) -> f64 {
         if j == 0 {
@@ -424,10 +455,14 @@ pub struct ActivePhase {
 }
 
 /// A phase on the time axis: phase `index` of cycle `cycle` of segment `seg`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+///
+/// The cycle is an integer-valued `f64`: it cannot overflow or saturate far from the
+/// segment start (beyond 2⁵³ cycles consecutive cycles are no longer distinct, see the
+/// [module docs](self#numeric-range)).
+#[derive(Clone, Copy, Debug, PartialEq)]
 struct Cursor {
     seg: usize,
-    cycle: i64,
+    cycle: f64,
     index: usize,
 }
 
@@ -444,6 +479,12 @@ impl Default for GaitSchedule {
 }
 
 impl GaitSchedule {
+    /// The most phases [`mode_schedule`](Self::mode_schedule) walks through in one window
+    /// (2²⁰ ≈ 10⁶, e.g. 14 hours of 0.05 s phases); more give
+    /// [`ScheduleError::TooManyPhases`]. Segments whose phases all have the same contacts
+    /// count as one phase.
+    pub const MAX_WINDOW_PHASES: usize = 1 << 20;
+
     /// Validates and builds a schedule: at least one segment, finite strictly increasing
     /// starts.
     pub fn new(segments: Vec<GaitSegment>) -> Result<Self, GaitError> {
@@ -525,13 +566,13 @@ impl GaitSchedule {
     fn span(&self, c: Cursor) -> (f64, f64) {
         let seg = &self.segments[c.seg];
         let period = seg.gait.cycle_duration();
-        let base = seg.start + c.cycle as f64 * period;
+        let base = seg.start + c.cycle * period;
         let start = base + seg.gait.phase_start(c.index);
         // The end is the next phase's start, computed the same way (exactly contiguous).
         let end = if c.index + 1 < seg.gait.phases.len() {
             base + seg.gait.ends[c.index]
         } else {
-            seg.start + (c.cycle + 1) as f64 * period
+            seg.start + (c.cycle + 1.0) * period
         };
         (
             start.max(self.seg_begin(c.seg)),
@@ -550,7 +591,7 @@ impl GaitSchedule {
         let index = seg.gait.ends.partition_point(|&e| e <= r).min(n - 1);
         Cursor {
             seg: s,
-            cycle: cycle as i64,
+            cycle,
             index,
         }
     }
@@ -573,19 +614,15 @@ impl GaitSchedule {
             }
         } else {
             Cursor {
-                cycle: c.cycle + 1,
+                cycle: c.cycle + 1.0,
                 index: 0,
                 ..c
             }
         };
-        let seg = &self.segments[c.seg];
-        let start = seg.start
-            + cand.cycle as f64 * seg.gait.cycle_duration()
-            + seg.gait.phase_start(cand.index);
-        if start >= self.seg_end(c.seg) {
+        if self.raw_start(cand) >= self.seg_end(c.seg) {
             Cursor {
                 seg: c.seg + 1,
-                cycle: 0,
+                cycle: 0.0,
                 index: 0,
             }
         } else {
@@ -593,30 +630,26 @@ impl GaitSchedule {
         }
     }
 
-    fn prev(&self, c: Cursor) -> Cursor {
-        let n = self.segments[c.seg].gait.phases.len();
-        if c.seg > 0 && c.cycle == 0 && c.index == 0 {
-            // The phase of the previous segment that the start of this one cuts.
-            let s = c.seg - 1;
-            let t = self.segments[c.seg].start;
-            let mut p = self.locate_in(s, t);
-            if self.span(p).0 >= t {
-                // `t` falls on a phase boundary of segment `s`: take the phase ending there.
-                p = if p.index > 0 {
-                    Cursor {
-                        index: p.index - 1,
-                        ..p
-                    }
-                } else {
-                    Cursor {
-                        cycle: p.cycle - 1,
-                        index: self.segments[s].gait.phases.len() - 1,
-                        ..p
-                    }
-                };
-            }
-            return p;
-        }
+    /// Start of a phase, not cut to its segment.
+    fn raw_start(&self, c: Cursor) -> f64 {
+        let seg = &self.segments[c.seg];
+        seg.start + c.cycle * seg.gait.cycle_duration() + seg.gait.phase_start(c.index)
+    }
+
+    /// The last phase of segment `s` that starts before the next segment (`None` for the
+    /// last segment, which never ends).
+    fn last_in(&self, s: usize) -> Option<Cursor> {
+        let end = self.segments.get(s + 1)?.start;
+        let p = self.locate_in(s, end);
+        Some(if self.raw_start(p) >= end {
+            self.step_back(p)
+        } else {
+            p
+        })
+    }
+
+    /// The phase before `c` in the same segment (possibly in the previous cycle).
+    fn step_back(&self, c: Cursor) -> Cursor {
         if c.index > 0 {
             Cursor {
                 index: c.index - 1,
@@ -624,11 +657,26 @@ impl GaitSchedule {
             }
         } else {
             Cursor {
-                cycle: c.cycle - 1,
-                index: n - 1,
+                cycle: c.cycle - 1.0,
+                index: self.segments[c.seg].gait.phases.len() - 1,
                 ..c
             }
         }
+    }
+
+    fn prev(&self, c: Cursor) -> Cursor {
+        if c.seg > 0 && c.cycle == 0.0 && c.index == 0 {
+            // The phase of the previous segment that the start of this one cuts.
+            let s = c.seg - 1;
+            let t = self.segments[c.seg].start;
+            let mut p = self.locate_in(s, t);
+            if self.span(p).0 >= t {
+                // `t` falls on a phase boundary of segment `s`: take the phase ending there.
+                p = self.step_back(p);
+            }
+            return p;
+        }
+        self.step_back(c)
     }
 
     /// [`locate`](Self::locate), taking a boundary within rounding of `t` (`1e-9·max(1, |t|)`)
@@ -668,37 +716,124 @@ impl GaitSchedule {
     /// `n = 2` the end of the next one, and so on (`n = 0` gives `t`). Counts gait phases,
     /// not merged modes. The MPC of the paper ends its horizon at
     /// `phase_end_after(t, n + 1)` for `n` complete phases ahead.
+    ///
+    /// Takes time independent of `n` (whole cycles are counted, not walked): any `n` up to
+    /// `usize::MAX` is fine. The answer is `+∞` only where it exceeds the `f64` range; phase
+    /// counts above 2⁵³ within one segment are rounded to `f64` (see the
+    /// [module docs](self#numeric-range)).
     pub fn phase_end_after(&self, t: f64, n: usize) -> f64 {
         if n == 0 {
             return t;
         }
         let mut c = self.locate_snapped(t);
-        for _ in 1..n {
-            c = self.next(c);
+        // Phases still to step over after `c`.
+        let mut left = n - 1;
+        loop {
+            let phases = self.segments[c.seg].gait.phases.len() as f64;
+            let in_segment = self.last_in(c.seg).map(|last| {
+                ((last.cycle - c.cycle) * phases + last.index as f64 - c.index as f64).max(0.0)
+            });
+            match in_segment {
+                // `left` more phases leave the segment: continue from the next one.
+                Some(rest) if (left as f64) > rest => {
+                    left -= rest as usize + 1;
+                    c = Cursor {
+                        seg: c.seg + 1,
+                        cycle: 0.0,
+                        index: 0,
+                    };
+                }
+                _ => {
+                    let total = c.index as f64 + left as f64;
+                    let cycles = (total / phases).floor();
+                    let index =
+                        ((total - cycles * phases).max(0.0) as usize).min(phases as usize - 1);
+                    let end = Cursor {
+                        cycle: c.cycle + cycles,
+                        index,
+                        ..c
+                    };
+                    return self.span(end).1;
+                }
+            }
         }
-        self.span(c).1
     }
 
     /// The modes and switching times on `[t0, tf]` (see the [module docs](self)): the mode at
     /// `t0` first, then every change of contact flags strictly inside `(t0, tf)`.
-    /// Fails (with [`ScheduleError::NonFinite`]) for a non-finite window.
+    ///
+    /// Fails with [`ScheduleError::NonFiniteWindow`] for a non-finite window,
+    /// [`ScheduleError::TooManyPhases`] for a window of more than
+    /// [`MAX_WINDOW_PHASES`](Self::MAX_WINDOW_PHASES) phases, and
+    /// [`ScheduleError::Unresolvable`] where `f64` no longer separates phase boundaries.
     pub fn mode_schedule(&self, t0: f64, tf: f64) -> Result<ModeSchedule, ScheduleError> {
-        for (index, time) in [(0, t0), (1, tf)] {
-            if !time.is_finite() {
-                return Err(ScheduleError::NonFinite { index, time });
-            }
+        if !(t0.is_finite() && tf.is_finite()) {
+            return Err(ScheduleError::NonFiniteWindow { t0, tf });
         }
         let mut c = self.locate_snapped(t0);
         let mut modes = vec![self.contacts(c).mode()];
         let mut events = Vec::new();
         if tf > t0 {
             let end = tf - snap_tolerance(tf);
+            let resolution = 2.0 * snap_tolerance(t0.abs().max(tf.abs()));
+            let resolvable = |seg: usize| {
+                let gait = &self.segments[seg].gait;
+                let shortest = gait
+                    .phases
+                    .iter()
+                    .map(|p| p.duration)
+                    .fold(f64::MAX, f64::min);
+                if gait.is_uniform() || shortest > resolution {
+                    Ok(())
+                } else {
+                    Err(ScheduleError::Unresolvable {
+                        time: t0,
+                        duration: shortest,
+                        resolution,
+                    })
+                }
+            };
+            resolvable(c.seg)?;
+            let mut previous = self.span(c).0;
+            let mut walked = 0;
             loop {
-                c = self.next(c);
+                let seg = c.seg;
+                if self.segments[c.seg].gait.is_uniform() {
+                    // No switch inside this segment: go straight to the next one.
+                    if c.seg + 1 == self.segments.len() {
+                        break;
+                    }
+                    c = Cursor {
+                        seg: c.seg + 1,
+                        cycle: 0.0,
+                        index: 0,
+                    };
+                } else {
+                    c = self.next(c);
+                }
+                walked += 1;
+                if walked > Self::MAX_WINDOW_PHASES {
+                    return Err(ScheduleError::TooManyPhases {
+                        t0,
+                        tf,
+                        limit: Self::MAX_WINDOW_PHASES,
+                    });
+                }
                 let (start, _) = self.span(c);
                 if start >= end {
                     break;
                 }
+                if c.seg != seg {
+                    resolvable(c.seg)?;
+                }
+                if start <= previous {
+                    return Err(ScheduleError::Unresolvable {
+                        time: start,
+                        duration: start - previous,
+                        resolution: snap_tolerance(start),
+                    });
+                }
+                previous = start;
                 let m = self.contacts(c).mode();
                 if Some(&m) != modes.last() && start > t0 {
                     modes.push(m);
@@ -806,13 +941,114 @@ mod tests {
     }
 
     #[test]
-    fn prev_and_next_are_inverse_across_segments() {
-        let s = GaitSchedule::periodic(Gait::trot(), 0.1)
+    fn durations_summing_to_infinity_are_refused() {
+        let big = GaitPhase::new(&[Lf], f64::MAX);
+        assert_eq!(
+            Gait::new(vec![big, big]),
+            Err(GaitError::InfiniteCycle { sum: f64::INFINITY })
+        );
+        let text = "[[phases]]\ncontacts = []\nduration = 1e308\n\
+                    [[phases]]\ncontacts = []\nduration = 1e308\n";
+        let e = Gait::from_toml_str(text).unwrap_err().to_string();
+        assert!(e.contains("finite duration"), "{e}");
+    }
+
+    fn mixed() -> GaitSchedule {
+        GaitSchedule::periodic(Gait::trot(), 0.1)
             .unwrap()
             .then(1.0, Gait::static_walk())
             .unwrap()
             .then(2.05, Gait::standing_trot())
+            .unwrap()
+    }
+
+    #[test]
+    fn phase_end_after_counts_without_walking() {
+        let s = mixed();
+        // Against stepping phase by phase, from before, inside and after the segments.
+        for t in [-3.0, 0.1, 0.3, 0.95, 1.0, 1.7, 2.05, 2.2, 9.0] {
+            let mut c = s.locate_snapped(t);
+            for n in 1..40 {
+                assert_eq!(s.phase_end_after(t, n), s.span(c).1, "t {t}, n {n}");
+                c = s.next(c);
+            }
+        }
+        // Any count terminates and stays finite where the answer is.
+        let far = s.phase_end_after(0.0, usize::MAX);
+        assert!(far.is_finite() && far > 1e18, "{far}");
+        assert!(s.phase_end_after(0.0, usize::MAX / 2) <= far);
+        let long = GaitSchedule::periodic(Gait::stance(), 0.0).unwrap();
+        assert!(long.phase_end_after(1e300, usize::MAX).is_finite());
+        let huge = Gait::new(vec![GaitPhase::new(&[Lf], 1e300)]).unwrap();
+        let s = GaitSchedule::periodic(huge, 0.0).unwrap();
+        assert_eq!(s.phase_end_after(0.0, usize::MAX), f64::INFINITY);
+    }
+
+    #[test]
+    fn far_from_the_start_nothing_saturates_or_loops() {
+        let s = mixed();
+        for t in [1e15, -1e15, 1e100, -1e300, 1e307, -1e307] {
+            let p = s.phase_at(t);
+            assert!(p.start <= p.end, "{t}: {p:?}");
+            let _ = s.swing_interval(Leg::Lf, t);
+            // Beyond the resolution the answer is the nearest `f64`, up to rounding of `t`.
+            let e3 = s.phase_end_after(t, 3);
+            assert!(e3.is_finite() && e3 >= t - 1e-15 * t.abs(), "{t:e}: {e3:e}");
+            match s.mode_schedule(t, t + 1e-3 * t.abs()) {
+                Ok(_) | Err(ScheduleError::Unresolvable { .. }) => {}
+                Err(ScheduleError::TooManyPhases { .. }) => {}
+                Err(e) => panic!("{t:e}: {e}"),
+            }
+        }
+        // 10⁶ s out the standing trot resolves, 10⁸ s out it does not (0.05 s phases).
+        let m = s.mode_schedule(1e6, 1e6 + 0.6).unwrap();
+        assert_eq!(m.modes().len(), 5, "{m:?}");
+        let e = s.mode_schedule(1e8, 1e8 + 1.0).unwrap_err();
+        assert!(matches!(e, ScheduleError::Unresolvable { .. }), "{e}");
+        assert!(e.to_string().contains("not resolvable"), "{e}");
+        for t in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let _ = s.phase_at(t);
+            let _ = s.swing_interval(Leg::Rh, t);
+            let _ = s.phase_end_after(t, usize::MAX);
+        }
+    }
+
+    #[test]
+    fn windows_are_finite_and_bounded() {
+        let s = mixed();
+        let e = s.mode_schedule(0.0, f64::NAN).unwrap_err();
+        assert!(matches!(e, ScheduleError::NonFiniteWindow { .. }), "{e}");
+        assert!(e.to_string().contains("finite ends"), "{e}");
+        let e = s.mode_schedule(f64::NEG_INFINITY, 1.0).unwrap_err();
+        assert!(matches!(e, ScheduleError::NonFiniteWindow { .. }), "{e}");
+        let fine = Gait::new(vec![
+            GaitPhase::new(&[Lf], 1e-4),
+            GaitPhase::new(&[Rf], 1e-4),
+        ])
+        .unwrap();
+        let s = GaitSchedule::periodic(fine, 0.0).unwrap();
+        assert_eq!(
+            s.mode_schedule(0.0, 1e3),
+            Err(ScheduleError::TooManyPhases {
+                t0: 0.0,
+                tf: 1e3,
+                limit: GaitSchedule::MAX_WINDOW_PHASES
+            })
+        );
+        // One contact set: any window is one mode, however many phases it spans.
+        let stance = Gait::new(vec![GaitPhase::new(&[Lf, Rf, Lh, Rh], 1e-9); 3]).unwrap();
+        let s = GaitSchedule::periodic(stance, 0.0)
+            .unwrap()
+            .then(1e6, Gait::trot())
             .unwrap();
+        let m = s.mode_schedule(-1e6, 1e6 + 0.5).unwrap();
+        assert_eq!(m.modes(), &[Mode(15), Mode(9), Mode(6)]);
+        assert_eq!(m.event_times(), &[1e6, 1e6 + 0.4]);
+    }
+
+    #[test]
+    fn prev_and_next_are_inverse_across_segments() {
+        let s = mixed();
         let mut c = s.locate(-3.0);
         for _ in 0..40 {
             let n = s.next(c);
