@@ -15,6 +15,13 @@
 //! - A missing `<axis>` is `(1, 0, 0)`; `<limit>` is required for revolute and prismatic joints,
 //!   with `lower`/`upper` defaulting to 0 and `effort`/`velocity` required (as in urdfdom).
 //! - The links must form one tree: unique names, at most one parent joint per link, one root.
+//!
+//! Physical sense is checked too ([`UrdfError::Mass`], [`UrdfError::Inertia`],
+//! [`UrdfError::Limit`], [`UrdfError::ZeroAxis`]): a mass in `(0, 10⁶]` kg, an inertia tensor
+//! that is symmetric positive semi-definite with principal moments ≤ 10⁶ kg m² (singular
+//! tensors are accepted: real URDFs, HyQ's among them, use point masses and rank-one
+//! placeholders for dummy links), `lower ≤ upper`, velocity and effort limits ≥ 0, and a
+//! nonzero axis for moving joints. [`UrdfRobot::from_parts`] runs the same checks.
 
 use nalgebra::{Matrix3, Vector3};
 use roxmltree::{Document, Node};
@@ -138,6 +145,48 @@ pub enum UrdfError {
         /// The second parent joint.
         second: String,
     },
+    /// A link's mass is not in `(0, 10⁶]` kg.
+    #[error("{}link `{link}` has mass {mass:e} kg; a mass must be in (0, 1e6] kg", at(*line))]
+    Mass {
+        /// The link.
+        link: String,
+        /// The mass given.
+        mass: f64,
+        /// Line of its `<mass>` element (`None` for [`UrdfRobot::from_parts`]).
+        line: Option<u32>,
+    },
+    /// A link's inertia tensor is not positive semi-definite, or absurdly large.
+    #[error(
+        "{}link `{link}` has an inertia tensor with principal moments [{:e}, {:e}, {:e}] kg m²; \
+         they must be ≥ 0 (positive semi-definite) and ≤ 1e6",
+        at(*line), moments[0], moments[1], moments[2]
+    )]
+    Inertia {
+        /// The link.
+        link: String,
+        /// Eigenvalues of the tensor, ascending.
+        moments: [f64; 3],
+        /// Line of its `<inertia>` element (`None` for [`UrdfRobot::from_parts`]).
+        line: Option<u32>,
+    },
+    /// A joint limit makes no physical sense.
+    #[error("{}joint `{joint}` <limit>: {problem}", at(*line))]
+    Limit {
+        /// The joint.
+        joint: String,
+        /// What is wrong.
+        problem: LimitProblem,
+        /// Line of its `<limit>` element (`None` for [`UrdfRobot::from_parts`]).
+        line: Option<u32>,
+    },
+    /// A revolute, continuous, prismatic or planar joint with the axis `0 0 0`.
+    #[error("{}joint `{joint}` has the zero vector as its axis", at(*line))]
+    ZeroAxis {
+        /// The joint.
+        joint: String,
+        /// Line of the joint (`None` for [`UrdfRobot::from_parts`]).
+        line: Option<u32>,
+    },
     /// The links do not form a single tree (no root, several roots, or a cycle).
     #[error(
         "links do not form one tree: roots {roots:?}, {unreachable} link(s) unreachable from \
@@ -149,6 +198,100 @@ pub enum UrdfError {
         /// Links not reachable from the first root (links on a cycle).
         unreachable: usize,
     },
+}
+
+/// What is wrong with a joint's `<limit>` ([`UrdfError::Limit`]).
+#[derive(Debug, Clone, Copy, PartialEq, Error)]
+pub enum LimitProblem {
+    /// `lower > upper`.
+    #[error("lower {lower} > upper {upper}")]
+    Inverted {
+        /// The lower limit.
+        lower: f64,
+        /// The upper limit.
+        upper: f64,
+    },
+    /// A negative velocity limit.
+    #[error("velocity {0} < 0")]
+    NegativeVelocity(f64),
+    /// A negative effort limit.
+    #[error("effort {0} < 0")]
+    NegativeEffort(f64),
+}
+
+/// `"line N: "` or nothing.
+fn at(line: Option<u32>) -> String {
+    line.map_or_else(String::new, |l| format!("line {l}: "))
+}
+
+/// The largest mass and principal moment of inertia accepted \[kg, kg m²\].
+const MAX_MASS: f64 = 1e6;
+
+/// Checks a link's mass properties ([`UrdfError::Mass`], [`UrdfError::Inertia`]).
+fn check_inertial(
+    link: &str,
+    inertial: &Inertial,
+    lines: Option<(u32, u32)>,
+) -> Result<(), UrdfError> {
+    let m = inertial.mass;
+    if !(m.is_finite() && m > 0.0 && m <= MAX_MASS) {
+        return Err(UrdfError::Mass {
+            link: link.to_owned(),
+            mass: m,
+            line: lines.map(|l| l.0),
+        });
+    }
+    let i = inertial.inertia.matrix();
+    let mut moments = [f64::NAN; 3];
+    if i.iter().all(|v| v.is_finite()) {
+        let mut e: Vec<f64> = i.symmetric_eigenvalues().iter().copied().collect();
+        e.sort_by(f64::total_cmp);
+        moments.copy_from_slice(&e);
+    }
+    // Round-off of a singular tensor gives eigenvalues of order −ε·‖I‖.
+    let tol = 1e-9 * moments[2].abs() + 1e-15;
+    let ok = moments.iter().all(|v| v.is_finite()) && moments[0] >= -tol && moments[2] <= MAX_MASS;
+    if !ok {
+        return Err(UrdfError::Inertia {
+            link: link.to_owned(),
+            moments,
+            line: lines.map(|l| l.1),
+        });
+    }
+    Ok(())
+}
+
+/// Checks a joint's limit and axis ([`UrdfError::Limit`], [`UrdfError::ZeroAxis`]).
+fn check_joint(joint: &UrdfJoint, lines: Option<(u32, u32)>) -> Result<(), UrdfError> {
+    if let Some(l) = &joint.limit {
+        let problem = if l.lower > l.upper || l.lower.is_nan() || l.upper.is_nan() {
+            Some(LimitProblem::Inverted {
+                lower: l.lower,
+                upper: l.upper,
+            })
+        } else if l.velocity < 0.0 || l.velocity.is_nan() {
+            Some(LimitProblem::NegativeVelocity(l.velocity))
+        } else if l.effort < 0.0 || l.effort.is_nan() {
+            Some(LimitProblem::NegativeEffort(l.effort))
+        } else {
+            None
+        };
+        if let Some(problem) = problem {
+            return Err(UrdfError::Limit {
+                joint: joint.name.clone(),
+                problem,
+                line: lines.map(|l| l.1),
+            });
+        }
+    }
+    let moving = !matches!(joint.joint_type, JointType::Fixed | JointType::Floating);
+    if moving && joint.axis.iter().all(|&a| a == 0.0) {
+        return Err(UrdfError::ZeroAxis {
+            joint: joint.name.clone(),
+            line: lines.map(|l| l.0),
+        });
+    }
+    Ok(())
 }
 
 /// A rigid placement as written in URDF `<origin xyz rpy>`.
@@ -351,12 +494,21 @@ impl UrdfRobot {
         Self::parse(&xml)
     }
 
-    /// Builds the tree from links and joints (checks names, parents, single root, no cycle).
+    /// Builds the tree from links and joints (checks names, parents, single root, no cycle,
+    /// and the physical sense of masses, inertias, limits and axes; see the module docs).
     pub fn from_parts(
         name: String,
         links: Vec<UrdfLink>,
         joints: Vec<UrdfJoint>,
     ) -> Result<Self, UrdfError> {
+        for l in &links {
+            if let Some(inertial) = &l.inertial {
+                check_inertial(&l.name, inertial, None)?;
+            }
+        }
+        for j in &joints {
+            check_joint(j, None)?;
+        }
         let mut link_index = HashMap::with_capacity(links.len());
         for (i, l) in links.iter().enumerate() {
             if link_index.insert(l.name.clone(), i).is_some() {
@@ -602,7 +754,7 @@ fn parse_link(node: Node, line: impl Fn(Node) -> u32 + Copy) -> Result<UrdfLink,
             let mass_node = child(inr, "mass").ok_or_else(|| missing("mass"))?;
             let i = child(inr, "inertia").ok_or_else(|| missing("inertia"))?;
             let entry = |a| number(i, "inertia", a, &name, line);
-            Some(Inertial {
+            let inertial = Inertial {
                 mass: number(mass_node, "mass", "value", &name, line)?,
                 origin: parse_origin(inr, &name, line)?,
                 inertia: Inertia {
@@ -613,7 +765,9 @@ fn parse_link(node: Node, line: impl Fn(Node) -> u32 + Copy) -> Result<UrdfLink,
                     iyz: entry("iyz")?,
                     izz: entry("izz")?,
                 },
-            })
+            };
+            check_inertial(&name, &inertial, Some((line(mass_node), line(i))))?;
+            Some(inertial)
         }
     };
     Ok(UrdfLink { name, inertial })
@@ -643,7 +797,8 @@ fn parse_joint(node: Node, line: impl Fn(Node) -> u32 + Copy) -> Result<UrdfJoin
         Some((a, text)) => numbers::<3>(a, "axis", "xyz", text, &name, line)?,
         None => [1.0, 0.0, 0.0],
     };
-    let limit = match child(node, "limit") {
+    let limit_node = child(node, "limit");
+    let limit = match limit_node {
         None => None,
         Some(l) => Some(JointLimit {
             lower: number_or(l, "limit", "lower", 0.0, &name, line)?,
@@ -659,7 +814,7 @@ fn parse_joint(node: Node, line: impl Fn(Node) -> u32 + Copy) -> Result<UrdfJoin
             line: line(node),
         });
     }
-    Ok(UrdfJoint {
+    let joint = UrdfJoint {
         name,
         joint_type,
         parent,
@@ -667,7 +822,10 @@ fn parse_joint(node: Node, line: impl Fn(Node) -> u32 + Copy) -> Result<UrdfJoin
         origin,
         axis,
         limit,
-    })
+    };
+    let limit_line = limit_node.map_or(line(node), line);
+    check_joint(&joint, Some((line(node), limit_line)))?;
+    Ok(joint)
 }
 
 #[cfg(test)]
@@ -717,6 +875,91 @@ mod tests {
             * nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), p)
             * nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), r);
         assert!((rpy_to_matrix([r, p, y]) - expected.matrix()).norm() < 1e-15);
+    }
+
+    fn inertial(mass: &str, inertia: [&str; 6]) -> String {
+        format!(
+            "<link name=\"body\">\n<inertial>\n<mass value=\"{mass}\"/>\n<inertia ixx=\"{}\" \
+             ixy=\"{}\" ixz=\"{}\" iyy=\"{}\" iyz=\"{}\" izz=\"{}\"/>\n</inertial>\n</link>",
+            inertia[0], inertia[1], inertia[2], inertia[3], inertia[4], inertia[5]
+        )
+    }
+
+    fn revolute(limit: &str, axis: &str) -> String {
+        format!(
+            "<link name=\"a\"/><link name=\"b\"/>\n<joint name=\"knee\" type=\"revolute\">\
+             <parent link=\"a\"/><child link=\"b\"/><axis xyz=\"{axis}\"/>\n<limit {limit}/>\
+             </joint>"
+        )
+    }
+
+    /// URDF bodies (inside `<robot>`, which starts on line 1) and the exact error message.
+    fn physically_invalid() -> Vec<(String, String)> {
+        let unit = ["1", "0", "0", "1", "0", "1"];
+        let mass = |m: &str| {
+            (
+                inertial(m, unit),
+                format!("line 3: link `body` has mass {m} kg; a mass must be in (0, 1e6] kg"),
+            )
+        };
+        vec![
+            mass("-1e0"),
+            mass("0e0"),
+            mass("1e300"),
+            (
+                inertial("1", ["1", "0", "0", "-1", "0", "1"]),
+                "line 4: link `body` has an inertia tensor with principal moments [-1e0, 1e0, \
+                 1e0] kg m²; they must be ≥ 0 (positive semi-definite) and ≤ 1e6"
+                    .into(),
+            ),
+            (
+                inertial("1", ["1", "2", "0", "1", "0", "1"]),
+                "line 4: link `body` has an inertia tensor with principal moments [-1e0, 1e0, \
+                 3e0] kg m²; they must be ≥ 0 (positive semi-definite) and ≤ 1e6"
+                    .into(),
+            ),
+            (
+                inertial("1", ["1e7", "0", "0", "1", "0", "1"]),
+                "line 4: link `body` has an inertia tensor with principal moments [1e0, 1e0, \
+                 1e7] kg m²; they must be ≥ 0 (positive semi-definite) and ≤ 1e6"
+                    .into(),
+            ),
+            (
+                revolute(
+                    "lower=\"1\" upper=\"-1\" effort=\"1\" velocity=\"1\"",
+                    "0 1 0",
+                ),
+                "line 3: joint `knee` <limit>: lower 1 > upper -1".into(),
+            ),
+            (
+                revolute("effort=\"1\" velocity=\"-2\"", "0 1 0"),
+                "line 3: joint `knee` <limit>: velocity -2 < 0".into(),
+            ),
+            (
+                revolute("effort=\"-3\" velocity=\"2\"", "0 1 0"),
+                "line 3: joint `knee` <limit>: effort -3 < 0".into(),
+            ),
+            (
+                revolute("effort=\"3\" velocity=\"2\"", "0 0 0"),
+                "line 2: joint `knee` has the zero vector as its axis".into(),
+            ),
+        ]
+    }
+
+    #[test]
+    fn from_parts_checks_physics_too() {
+        let r = UrdfRobot::parse(HYQ_URDF).unwrap();
+        let mut links = r.links().to_vec();
+        let heavy = links.iter().position(|l| l.inertial.is_some()).unwrap();
+        links[heavy].inertial.as_mut().unwrap().mass = f64::NAN;
+        let e = UrdfRobot::from_parts("x".into(), links, r.joints().to_vec()).unwrap_err();
+        assert!(matches!(e, UrdfError::Mass { line: None, .. }), "{e}");
+        assert!(e.to_string().starts_with("link `"), "{e}");
+        let mut joints = r.joints().to_vec();
+        let limited = joints.iter().position(|j| j.limit.is_some()).unwrap();
+        joints[limited].limit.as_mut().unwrap().lower = 10.0;
+        let e = UrdfRobot::from_parts("x".into(), r.links().to_vec(), joints).unwrap_err();
+        assert!(matches!(e, UrdfError::Limit { .. }), "{e}");
     }
 
     #[test]
@@ -784,6 +1027,10 @@ mod tests {
         for (body, is_expected) in cases {
             let err = UrdfRobot::parse(&wrap(body)).unwrap_err();
             assert!(is_expected(&err), "{body}: got {err}");
+        }
+        for (body, message) in physically_invalid() {
+            let err = UrdfRobot::parse(&wrap(&body)).unwrap_err().to_string();
+            assert_eq!(err, message, "{body}");
         }
         assert!(matches!(
             UrdfRobot::parse("<robo/>"),
