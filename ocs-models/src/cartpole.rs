@@ -16,6 +16,19 @@ use nalgebra::{SMatrix, SVector};
 use ocs_core::{ConstraintVec, Mode, Scalar};
 use ocs_derive::system;
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A cartpole parameter out of its physical range ([`Cartpole::validate`]).
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("cartpole `{field}` = {value:e} {reason}")]
+pub struct CartpoleError {
+    /// The field, e.g. `input_limit` or `final_weight[2]`.
+    pub field: String,
+    /// Its value.
+    pub value: f64,
+    /// The range it must be in.
+    pub reason: &'static str,
+}
 
 /// Number of states of the cartpole.
 pub const CARTPOLE_NX: usize = 4;
@@ -23,8 +36,12 @@ pub const CARTPOLE_NX: usize = 4;
 pub const CARTPOLE_NU: usize = 1;
 
 /// Cartpole parameters and task (defaults: OCS2's cartpole example).
+///
+/// Plain data; [`validate`](Self::validate) checks it (deserialisation does, so a file cannot
+/// give a NaN or infeasible input limit). Build one by hand with `..Default::default()` and
+/// call `validate` before solving: the solver cannot tell a NaN limit from no constraint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(try_from = "CartpoleFile")]
 pub struct Cartpole {
     /// Cart mass `M` \[kg\]. Default 2.0.
     pub cart_mass: f64,
@@ -62,7 +79,111 @@ impl Default for Cartpole {
     }
 }
 
+/// The file form of a [`Cartpole`], checked by [`Cartpole::validate`] on the way in.
+#[derive(Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct CartpoleFile {
+    cart_mass: f64,
+    pole_mass: f64,
+    pole_length: f64,
+    gravity: f64,
+    input_weight: f64,
+    state_weight: [f64; 4],
+    final_weight: [f64; 4],
+    target: [f64; 4],
+    input_limit: Option<f64>,
+}
+
+impl Default for CartpoleFile {
+    fn default() -> Self {
+        let c = Cartpole::default();
+        Self {
+            cart_mass: c.cart_mass,
+            pole_mass: c.pole_mass,
+            pole_length: c.pole_length,
+            gravity: c.gravity,
+            input_weight: c.input_weight,
+            state_weight: c.state_weight,
+            final_weight: c.final_weight,
+            target: c.target,
+            input_limit: c.input_limit,
+        }
+    }
+}
+
+impl TryFrom<CartpoleFile> for Cartpole {
+    type Error = CartpoleError;
+    fn try_from(f: CartpoleFile) -> Result<Self, CartpoleError> {
+        let c = Cartpole {
+            cart_mass: f.cart_mass,
+            pole_mass: f.pole_mass,
+            pole_length: f.pole_length,
+            gravity: f.gravity,
+            input_weight: f.input_weight,
+            state_weight: f.state_weight,
+            final_weight: f.final_weight,
+            target: f.target,
+            input_limit: f.input_limit,
+        };
+        c.validate()?;
+        Ok(c)
+    }
+}
+
 impl Cartpole {
+    /// Checks every parameter: masses, length and input weight finite and > 0, gravity and
+    /// target finite, weights finite and ≥ 0, and the input limit, if any, finite and > 0
+    /// (a NaN limit would disable the constraint silently, a negative one makes it
+    /// infeasible).
+    pub fn validate(&self) -> Result<(), CartpoleError> {
+        let err = |field: String, value: f64, reason| {
+            Err(CartpoleError {
+                field,
+                value,
+                reason,
+            })
+        };
+        let positive = [
+            ("cart_mass", self.cart_mass),
+            ("pole_mass", self.pole_mass),
+            ("pole_length", self.pole_length),
+            ("input_weight", self.input_weight),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return err(field.into(), v, "must be finite and > 0");
+            }
+        }
+        if !self.gravity.is_finite() {
+            return err("gravity".into(), self.gravity, "must be finite");
+        }
+        for (name, w) in [
+            ("state_weight", &self.state_weight),
+            ("final_weight", &self.final_weight),
+        ] {
+            for (i, &v) in w.iter().enumerate() {
+                if !(v.is_finite() && v >= 0.0) {
+                    return err(format!("{name}[{i}]"), v, "must be finite and ≥ 0");
+                }
+            }
+        }
+        for (i, &v) in self.target.iter().enumerate() {
+            if !v.is_finite() {
+                return err(format!("target[{i}]"), v, "must be finite");
+            }
+        }
+        if let Some(limit) = self.input_limit {
+            if !(limit.is_finite() && limit > 0.0) {
+                return err(
+                    "input_limit".into(),
+                    limit,
+                    "must be finite and > 0 (None for no limit)",
+                );
+            }
+        }
+        Ok(())
+    }
+
     /// The swing-up start of OCS2's example: hanging down (θ = 3.14), at rest.
     // 3.14, not π: OCS2's example starts there, and the reference optimum is for that state.
     #[allow(clippy::approx_constant)]
@@ -146,5 +267,55 @@ impl Cartpole {
             h.push(u[0] + limit);
         }
         h
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_parameters_are_refused_naming_the_field() {
+        Cartpole::default().validate().unwrap();
+        for (limit, shown) in [(f64::NAN, "NaN"), (-5.0, "-5e0"), (0.0, "0e0")] {
+            let c = Cartpole {
+                input_limit: Some(limit),
+                ..Default::default()
+            };
+            assert_eq!(
+                c.validate().unwrap_err().to_string(),
+                format!(
+                    "cartpole `input_limit` = {shown} must be finite and > 0 (None for no limit)"
+                )
+            );
+        }
+        let c = Cartpole {
+            final_weight: [1.0, 1.0, -1.0, 1.0],
+            ..Default::default()
+        };
+        assert_eq!(c.validate().unwrap_err().field, "final_weight[2]");
+        let c = Cartpole {
+            pole_mass: f64::INFINITY,
+            ..Default::default()
+        };
+        assert_eq!(c.validate().unwrap_err().field, "pole_mass");
+    }
+
+    #[test]
+    fn deserialisation_validates() {
+        let c: Cartpole = toml::from_str("input_limit = 7.0").unwrap();
+        assert_eq!(c.input_limit, Some(7.0));
+        assert_eq!(c.cart_mass, Cartpole::default().cart_mass);
+        let back: Cartpole = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back, c);
+        let e = toml::from_str::<Cartpole>("input_limit = nan")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("input_limit"), "{e}");
+        let e = toml::from_str::<Cartpole>("input_limit = -5.0")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("must be finite and > 0"), "{e}");
+        assert!(toml::from_str::<Cartpole>("cart_mas = 1.0").is_err());
     }
 }
