@@ -309,10 +309,20 @@ impl SlqSettings {
     }
 
     /// Checks every field; the error names the first invalid one.
+    ///
+    /// Counts and sizes have upper bounds, so that no setting can make a solve allocate
+    /// without limit or run unboundedly: `max_iterations ≤ 10 000`, `threads ≤ 1024`,
+    /// `partitions.count ≤ 1024` (and as many `partitions.times`), `line_search.batch ≤ 64`,
+    /// `inequality.max_passes ≤ 1000`, `forward`/`backward` `max_steps ≤ 10⁶` and their
+    /// `max_step`/`fixed_step`/`min_step ≥ 1e-12 s`. Bounds relative to the problem (grid
+    /// points per horizon) are checked when solving.
     pub fn validate(&self) -> Result<(), SettingsError> {
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        if self.max_iterations == 0 {
-            return Err(invalid("max_iterations", "must be ≥ 1"));
+        if !(1..=10_000).contains(&self.max_iterations) {
+            return Err(invalid("max_iterations", "must be in 1..=10000"));
+        }
+        if self.threads > 1024 {
+            return Err(invalid("threads", "must be ≤ 1024 (0 = all cores)"));
         }
         if !pos(self.cost_tolerance) {
             return Err(invalid("cost_tolerance", "must be finite and > 0"));
@@ -339,8 +349,8 @@ impl SlqSettings {
             ));
         }
         match self.inequality {
-            InequalityMethod::Projection { max_passes: 0 } => {
-                return Err(invalid("inequality.max_passes", "must be ≥ 1"))
+            InequalityMethod::Projection { max_passes } if !(1..=1000).contains(&max_passes) => {
+                return Err(invalid("inequality.max_passes", "must be in 1..=1000"))
             }
             InequalityMethod::RelaxedBarrier { mu, .. } if !pos(mu) => {
                 return Err(invalid("inequality.mu", "must be finite and > 0"))
@@ -357,10 +367,27 @@ impl SlqSettings {
             if let Some((field, reason)) = s.invalid_field() {
                 return Err(invalid(&format!("{name}.{field}"), reason));
             }
+            let bounded = [
+                ("max_step", s.max_step),
+                ("min_step", s.min_step),
+                ("fixed_step", s.fixed_step),
+            ];
+            if let Some((field, _)) = bounded.iter().find(|(_, h)| *h < 1e-12) {
+                return Err(invalid(&format!("{name}.{field}"), "must be ≥ 1e-12 s"));
+            }
+            if s.max_steps > 1_000_000 {
+                return Err(invalid(
+                    &format!("{name}.max_steps"),
+                    "must be in 1..=1000000",
+                ));
+            }
         }
         let p = &self.partitions;
-        if p.count == 0 {
-            return Err(invalid("partitions.count", "must be ≥ 1"));
+        if !(1..=1024).contains(&p.count) {
+            return Err(invalid("partitions.count", "must be in 1..=1024"));
+        }
+        if p.times.len() > 1024 {
+            return Err(invalid("partitions.times", "must hold at most 1024 times"));
         }
         if !(p.prediction_tolerance.is_finite() && p.prediction_tolerance > 0.0) {
             return Err(invalid(
@@ -386,8 +413,8 @@ impl SlqSettings {
         if !(pos(ls.min_step) && ls.min_step <= ls.max_step) {
             return Err(invalid("line_search.min_step", "must be in (0, max_step]"));
         }
-        if ls.batch == 0 {
-            return Err(invalid("line_search.batch", "must be ≥ 1"));
+        if !(1..=64).contains(&ls.batch) {
+            return Err(invalid("line_search.batch", "must be in 1..=64"));
         }
         if !(ls.armijo.is_finite() && (0.0..1.0).contains(&ls.armijo)) {
             return Err(invalid("line_search.armijo", "must be in [0, 1)"));
@@ -424,6 +451,76 @@ mod tests {
                 delta: 0.01
             }
         );
+    }
+
+    #[test]
+    fn counts_and_sizes_have_upper_bounds() {
+        let field = |text: &str| match SlqSettings::from_toml(text) {
+            Err(SettingsError::Invalid { field, reason }) => format!("{field}: {reason}"),
+            other => panic!("{text}: expected an invalid field, got {other:?}"),
+        };
+        for (text, expected) in [
+            (
+                "max_iterations = 9223372036854775807",
+                "max_iterations: must be in 1..=10000",
+            ),
+            (
+                "max_iterations = 1099511627776",
+                "max_iterations: must be in 1..=10000",
+            ),
+            (
+                "threads = 100000",
+                "threads: must be ≤ 1024 (0 = all cores)",
+            ),
+            (
+                "[partitions]\ncount = 1048576",
+                "partitions.count: must be in 1..=1024",
+            ),
+            (
+                "[line_search]\nbatch = 100000",
+                "line_search.batch: must be in 1..=64",
+            ),
+            (
+                "[inequality]\nmethod = \"projection\"\nmax_passes = 9223372036854775807",
+                "inequality.max_passes: must be in 1..=1000",
+            ),
+            (
+                "[forward]\nmax_steps = 1000000000",
+                "forward.max_steps: must be in 1..=1000000",
+            ),
+            (
+                "[backward]\nmax_steps = 1000001",
+                "backward.max_steps: must be in 1..=1000000",
+            ),
+            (
+                "[forward]\nmax_step = 1e-300\nmin_step = 1e-300",
+                "forward.max_step: must be ≥ 1e-12 s",
+            ),
+            (
+                "[backward]\nfixed_step = 1e-13",
+                "backward.fixed_step: must be ≥ 1e-12 s",
+            ),
+            (
+                "[backward]\nmin_step = 1e-20",
+                "backward.min_step: must be ≥ 1e-12 s",
+            ),
+        ] {
+            assert_eq!(field(text), expected, "{text}");
+        }
+        let many = (1..=1025)
+            .map(|i| format!("{i}.0"))
+            .collect::<Vec<_>>()
+            .join(", ");
+        assert_eq!(
+            field(&format!("[partitions]\ntimes = [{many}]")),
+            "partitions.times: must hold at most 1024 times"
+        );
+        // The bounds themselves are accepted.
+        SlqSettings::from_toml(
+            "max_iterations = 10000\nthreads = 1024\n[partitions]\ncount = 1024\n\
+             [line_search]\nbatch = 64\n[forward]\nmax_steps = 1000000\n",
+        )
+        .unwrap();
     }
 
     #[test]
