@@ -113,6 +113,8 @@ pub(crate) fn plan(
             }
         }
     }
+    // Two starts snapped onto one switch (or closer than `snap`) would leave an empty partition.
+    starts.dedup_by(|later, earlier| *later - *earlier <= snap);
 }
 
 /// Sets each partition's start time and first segment from `starts` and `breaks`.
