@@ -30,7 +30,8 @@
 //! phase of a gait that switches (the trot's 0.4 s phases: `|t| > 2·10⁸ s`, about six years;
 //! the standing trot's 0.05 s: `|t| > 2.5·10⁷ s`), [`GaitSchedule::mode_schedule`] fails with
 //! [`ScheduleError::Unresolvable`] instead of returning a schedule that lost switches, and the
-//! `f64` queries ([`GaitSchedule::phase_at`], ...) return the nearest representable answer. A window may hold at most
+//! `f64` queries ([`GaitSchedule::phase_at`], ...) return the nearest representable answer
+//! (phase and swing spans stay ordered). A window may hold at most
 //! [`GaitSchedule::MAX_WINDOW_PHASES`] phases ([`ScheduleError::TooManyPhases`]; segments whose
 //! phases all share one contact set count as one). [`GaitSchedule::phase_end_after`] counts
 //! any number of phases without a loop over them, and saturates at `+∞` only where the
@@ -619,7 +620,8 @@ impl GaitSchedule {
                 ..c
             }
         };
-        if self.raw_start(cand) >= self.seg_end(c.seg) {
+        // (The last segment never ends, even where its times overflow to +∞.)
+        if c.seg + 1 < self.segments.len() && self.raw_start(cand) >= self.seg_end(c.seg) {
             Cursor {
                 seg: c.seg + 1,
                 cycle: 0.0,
@@ -692,9 +694,12 @@ impl GaitSchedule {
     }
 
     /// The phase active at `t` (right-continuous: at a boundary, the phase starting there).
+    ///
+    /// `start ≤ end` always holds: beyond the time resolution (module docs), where rounding
+    /// can invert a span, it is widened to contain `t`.
     pub fn phase_at(&self, t: f64) -> ActivePhase {
         let c = self.locate(t);
-        let (start, end) = self.span(c);
+        let (start, end) = widened(self.span(c), t);
         ActivePhase {
             contacts: self.contacts(c),
             start,
@@ -851,7 +856,8 @@ impl GaitSchedule {
     /// contact) the swing that just ended is returned, and within `1e-9·max(1, |t|)` of a
     /// lift-off the swing about to start, so that a solver evaluating a swing mode at its
     /// boundaries finds its swing. A leg that never touches down (or never lifted off) gets
-    /// `+∞` (`−∞`).
+    /// `+∞` (`−∞`). Lift-off ≤ touch-down always holds (beyond the time resolution of the
+    /// module docs, by widening an interval that rounding inverted to contain `t`).
     pub fn swing_interval(&self, leg: Leg, t: f64) -> Option<(f64, f64)> {
         let tol = snap_tolerance(t);
         let swinging = |c: Cursor| !self.contacts(c).in_contact(leg);
@@ -902,7 +908,17 @@ impl GaitSchedule {
         if !found {
             touch_down = f64::INFINITY;
         }
-        Some((lift_off, touch_down))
+        Some(widened((lift_off, touch_down), t))
+    }
+}
+
+/// `(a, b)`, or, when rounding far out inverted it (`a > b`), the span from `min(a, t)` to
+/// `max(b, t)`.
+fn widened((a, b): (f64, f64), t: f64) -> (f64, f64) {
+    if a > b {
+        (a.min(t), b.max(t))
+    } else {
+        (a, b)
     }
 }
 
