@@ -88,7 +88,7 @@ fn time<Sys: SwitchedSystem<NX, NU>, const NX: usize, const NU: usize>(
         let mean: Vec<f64> = (0..p)
             .map(|j| rows.clone().map(|r| r[j]).sum::<f64>() / sol.iterations.len() as f64)
             .collect();
-        println!(
+        ocs::outln!(
             "  FastSLQ, 2 threads: mean Riccati time per partition [ms] {mean:.3?} (starts {:?})",
             sol.partition_starts
         );
@@ -106,9 +106,9 @@ fn table<Sys: SwitchedSystem<NX, NU>, const NX: usize, const NU: usize>(
     start: StartFn<'_, NU>,
     args: &Args,
 ) -> Result<(), Box<dyn Error>> {
-    println!("\n{name}");
-    println!("| solver | threads | Riccati integration [ms] | speed-up vs 1 thread | iteration [ms] | speed-up vs SLQ 1 thread |");
-    println!("|---|---|---|---|---|---|");
+    ocs::outln!("\n{name}");
+    ocs::outln!("| solver | threads | Riccati integration [ms] | speed-up vs 1 thread | iteration [ms] | speed-up vs SLQ 1 thread |");
+    ocs::outln!("|---|---|---|---|---|---|");
     let base = time(problem, x0, start, false, 1, args)?;
     for fast in [false, true] {
         let mut one = None;
@@ -119,7 +119,7 @@ fn table<Sys: SwitchedSystem<NX, NU>, const NX: usize, const NU: usize>(
                 time(problem, x0, start, fast, threads, args)?
             };
             let one_b = *one.get_or_insert(t.backward_ms);
-            println!(
+            ocs::outln!(
                 "| {} | {threads} | {:.3} | {:.2}× | {:.3} | {:.2}× |",
                 if fast { "FastSLQ" } else { "SLQ" },
                 t.backward_ms,

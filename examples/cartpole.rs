@@ -113,7 +113,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     }
     settings.partitions.count = args.partitions;
     let mut solver = Slq::new(settings)?;
-    println!(
+    ocs::outln!(
         "cartpole swing-up by {:?}: horizon {} s, Q_f × {}, input limit {}, {:?} inequalities, {:?} Hessian, {} threads",
         args.solver,
         args.horizon,
@@ -127,13 +127,19 @@ fn main() -> Result<(), Box<dyn Error>> {
     let sol = solver.solve(&problem, 0.0, &x0, None)?;
     let solve_ms = clock.elapsed().as_secs_f64() * 1e3;
 
-    println!(
+    ocs::outln!(
         "{:>4} {:>12} {:>12} {:>10} {:>8} {:>6} {:>8}",
-        "iter", "cost", "merit", "violation", "alpha", "points", "ms"
+        "iter",
+        "cost",
+        "merit",
+        "violation",
+        "alpha",
+        "points",
+        "ms"
     );
     for it in &sol.iterations {
         let ms = it.lq_ms + it.backward_ms + it.line_search_ms;
-        println!(
+        ocs::outln!(
             "{:>4} {:>12.7} {:>12.7} {:>10.2e} {:>8.4} {:>6} {:>8.2}",
             it.iteration,
             it.cost,
@@ -155,9 +161,9 @@ fn main() -> Result<(), Box<dyn Error>> {
         .iter()
         .map(|u| u[0].abs())
         .fold(0.0, f64::max);
-    println!(
+    ocs::outln!(
         "{:?} after {} iterations in {solve_ms:.1} ms: cost {:.7}, final state [θ {:.4}, x {:.4}, θ̇ {:.4}, ẋ {:.4}], max |u| {max_abs_input:.3}",
-        sol.status.expect("a finished solve has a status"),
+        sol.status,
         sol.iterations.len(),
         sol.cost,
         xf[0],
@@ -166,7 +172,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         xf[3]
     );
     write_outputs(&args, sol, solve_ms, max_abs_input)?;
-    println!("wrote {}", args.out.display());
+    ocs::outln!("wrote {}", args.out.display());
     Ok(())
 }
 
@@ -261,7 +267,7 @@ fn write_outputs(
         "merit": sol.merit,
         "iterations": sol.iterations.len(),
         "converged": sol.converged(),
-        "status": format!("{:?}", sol.status.expect("a finished solve has a status")),
+        "status": format!("{:?}", sol.status),
         "solve_ms": solve_ms,
         "final_state": xf.as_slice(),
         "max_abs_input": max_abs_input,

@@ -114,24 +114,25 @@ fn main() -> Result<(), Box<dyn Error>> {
     for t in [0.1, 0.4] {
         let mode = problem.schedule().mode_at(t);
         sys.lq_model(mode, t, &x, &u, &mut lq)?;
-        println!("t = {t}: mode {:?}", mode);
+        ocs::outln!("t = {t}: mode {:?}", mode);
         // nalgebra stores column-major: A = [[a00, a01], [a10, a11]] prints as [a00, a10, a01, a11].
-        println!("  f(x, u) = {:?}", lq.flow.value.as_slice());
-        println!(
+        ocs::outln!("  f(x, u) = {:?}", lq.flow.value.as_slice());
+        ocs::outln!(
             "  A (column-major) = {:?}, B = {:?}",
             lq.flow.a.as_slice(),
             lq.flow.b.as_slice()
         );
-        println!(
+        ocs::outln!(
             "  L = {:.4}, dL/dx = {:?}, dL/du = {:?}, R = {:?}",
             lq.cost.value,
             lq.cost.dx.as_slice(),
             lq.cost.du.as_slice(),
             lq.cost.duu.as_slice()
         );
-        println!(
+        ocs::outln!(
             "  {} state-input equalities, {} inequalities",
-            lq.state_input_eq.count, lq.ineq.count
+            lq.state_input_eq.count,
+            lq.ineq.count
         );
     }
 
@@ -148,7 +149,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         })
         .collect();
     let report = check_derivatives(sys, &points)?;
-    println!("{report}");
+    ocs::outln!("{report}");
     assert!(
         report.worst() < 1e-6,
         "derivatives disagree with finite differences"

@@ -60,7 +60,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         settings.backward_pass = BackwardPass::Partitioned;
     }
     let mut solver = Slq::new(settings)?;
-    println!(
+    ocs::outln!(
         "HyQ: standing into {} trot phases ({:.1} s) by {:?}, {} threads, mass {:.2} kg",
         args.phases,
         problem.final_time(),
@@ -74,12 +74,19 @@ fn main() -> Result<(), Box<dyn Error>> {
     let clock = Instant::now();
     let sol = solver.solve_from(&problem, 0.0, &x0, Start::Operating(&operating))?;
     let solve_ms = clock.elapsed().as_secs_f64() * 1e3;
-    println!(
+    ocs::outln!(
         "{:>4} {:>12} {:>10} {:>8} {:>6} {:>8} {:>8} {:>8}",
-        "iter", "cost", "violation", "alpha", "points", "LQ ms", "bwd ms", "ls ms"
+        "iter",
+        "cost",
+        "violation",
+        "alpha",
+        "points",
+        "LQ ms",
+        "bwd ms",
+        "ls ms"
     );
     for it in &sol.iterations {
-        println!(
+        ocs::outln!(
             "{:>4} {:>12.6} {:>10.2e} {:>8.4} {:>6} {:>8.2} {:>8.2} {:>8.2}",
             it.iteration,
             it.cost,
@@ -103,9 +110,9 @@ fn main() -> Result<(), Box<dyn Error>> {
             }
         }
     }
-    println!(
+    ocs::outln!(
         "{:?} after {} iterations in {solve_ms:.0} ms: cost {:.4}, max |roll| {:.2}°, max |pitch| {:.2}°, stance feet ≤ {foot:.1e} m/s",
-        sol.status.expect("a finished solve has a status"),
+        sol.status,
         sol.iterations.len(),
         sol.cost,
         roll.to_degrees(),
@@ -193,7 +200,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         "cost": sol.cost,
         "iterations": sol.iterations.len(),
         "converged": sol.converged(),
-        "status": format!("{:?}", sol.status.expect("a finished solve has a status")),
+        "status": format!("{:?}", sol.status),
         "solve_ms": solve_ms,
         "max_abs_roll_deg": roll.to_degrees(),
         "max_abs_pitch_deg": pitch.to_degrees(),
@@ -221,7 +228,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     replay.add_plan_states(traj.times[0], &traj.states)?;
     let replay_path = args.out.join("replay.html");
     replay.write_html(&replay_path)?;
-    println!("replay: {}", replay_path.display());
-    println!("wrote {}", args.out.display());
+    ocs::outln!("replay: {}", replay_path.display());
+    ocs::outln!("wrote {}", args.out.display());
     Ok(())
 }

@@ -46,3 +46,44 @@ pub use ocs_viewer as viewer;
 
 /// The linear algebra crate of every public type (re-exported so versions always match).
 pub use ocs_core::__private::nalgebra;
+
+/// `println!` for programs whose output may be piped: when the reader has gone (`| head`), the
+/// rest of the output is dropped and the program carries on and exits normally, where
+/// `println!` would panic. Another write error is reported once on stderr, then output is
+/// dropped likewise. The examples print with it.
+///
+/// ```
+/// ocs::outln!("cost {:.3}", 1.5);
+/// ocs::outln!();
+/// ```
+#[macro_export]
+macro_rules! outln {
+    () => {
+        $crate::__write_stdout_line(::std::format_args!(""))
+    };
+    ($($arg:tt)*) => {
+        $crate::__write_stdout_line(::std::format_args!($($arg)*))
+    };
+}
+
+/// The body of [`outln!`].
+#[doc(hidden)]
+pub fn __write_stdout_line(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    static CLOSED: AtomicBool = AtomicBool::new(false);
+    if CLOSED.load(Ordering::Relaxed) {
+        return;
+    }
+    let mut out = std::io::stdout().lock();
+    let written = out
+        .write_fmt(args)
+        .and_then(|()| out.write_all(b"\n"))
+        .and_then(|()| out.flush());
+    if let Err(e) = written {
+        CLOSED.store(true, Ordering::Relaxed);
+        if e.kind() != std::io::ErrorKind::BrokenPipe {
+            eprintln!("cannot write to stdout ({e}); further output is dropped");
+        }
+    }
+}
