@@ -76,6 +76,15 @@
 //! looked up in the model's [`GaitSchedule`]) then `λ_i = 0` (3 rows). A mode with `s` swing
 //! legs has `12 + s` equalities (at most [`HYQ_STATE_INPUT_CAPACITY`]).
 //!
+//! **Swing-foot tracking** ([`HyqSettings::swing_foothold_tracking`], off by default). A swing
+//! foot then also has its world `x` and `y` velocity prescribed, `e_x · u_{f,i} = Δ_x σ̇(t)`,
+//! `e_y · u_{f,i} = Δ_y σ̇(t)`, before its normal row: the foot moves by the planned step `Δ`
+//! (lift-off point to foothold, [`StepPlan`], set by a planner such as the MPC; `Δ = 0` for a
+//! swing the plan does not list) along the smooth profile of [`SwingProfile::step_rate`], and
+//! touches down with zero horizontal speed. A swing leg has 6 rows, a mode with `s` swing legs
+//! `12 + 3s` (at most [`HYQ_STATE_INPUT_CAPACITY_TRACKING`]). [`HyqReference`] does not
+//! implement the option.
+//!
 //! Inequalities `h ≥ 0`, in this order: per stance leg the unilateral constraint
 //! `λ_n = n̂ · λ_i ≥ 0` and the smoothed friction cone
 //! `μ λ_n − √(‖λ_i‖² − λ_n² + ε²) + ε ≥ 0` (exact cone for `ε → 0`; the smoothing widens it by at
@@ -123,6 +132,8 @@ pub const HYQ_NX: usize = 24;
 pub const HYQ_NU: usize = 24;
 /// Most state-input equalities of any mode (four swing legs: 4 × 4).
 pub const HYQ_STATE_INPUT_CAPACITY: usize = 16;
+/// Most state-input equalities of any mode with swing-foot tracking (four swing legs: 4 × 6).
+pub const HYQ_STATE_INPUT_CAPACITY_TRACKING: usize = 24;
 /// Most inequalities of any mode (4 × 2 contact + 24 position + 24 velocity limits).
 pub const HYQ_INEQUALITY_CAPACITY: usize = 56;
 
@@ -188,6 +199,11 @@ pub struct HyqSettings {
     pub standing_joint_angles: [f64; 12],
     /// Cost weights. Default: OCS2's 2017 HyQ task ([`HyqWeights::default`]).
     pub weights: HyqWeights,
+    /// Prescribe the swing feet's horizontal velocity too, so that they move by the planned
+    /// step ([`StepPlan`]) and land without horizontal speed (module docs). Costs the
+    /// optimiser the freedom of the swing legs' joint velocities. Default false (the paper's
+    /// model: the normal velocity only).
+    pub swing_foothold_tracking: bool,
 }
 
 impl Default for HyqSettings {
@@ -202,6 +218,7 @@ impl Default for HyqSettings {
             joint_velocity_limits: true,
             standing_joint_angles: HYQ_STANDING_Q,
             weights: HyqWeights::default(),
+            swing_foothold_tracking: false,
         }
     }
 }
@@ -253,6 +270,35 @@ impl HyqSettings {
     /// The settings as TOML text.
     pub fn to_toml_string(&self) -> String {
         toml::to_string(self).unwrap_or_else(|e| unreachable!("settings serialise: {e}"))
+    }
+}
+
+/// One planned swing of a leg: its lift-off and touch-down times and the horizontal step `Δ`
+/// from the lift-off point to the foothold (world frame).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlannedStep {
+    /// Lift-off time \[s\] (as in the gait schedule).
+    pub lift_off: f64,
+    /// Touch-down time \[s\].
+    pub touch_down: f64,
+    /// Step `(Δx, Δy)` \[m\].
+    pub step: [f64; 2],
+}
+
+/// The planned steps of each leg (swing-foot tracking); swings it does not list have `Δ = 0`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepPlan {
+    /// Per leg (LF, RF, LH, RH), in any order.
+    pub legs: [Vec<PlannedStep>; 4],
+}
+
+impl StepPlan {
+    /// The step of the swing of `leg` that lifts off at `lift_off` (within 1e-6 s).
+    pub fn step(&self, leg: Leg, lift_off: f64) -> Option<[f64; 2]> {
+        self.legs[leg.index()]
+            .iter()
+            .find(|s| (s.lift_off - lift_off).abs() < 1e-6)
+            .map(|s| s.step)
     }
 }
 
@@ -356,6 +402,7 @@ pub struct Hyq {
     pub(crate) core: Arc<HyqCore>,
     pub(crate) gait: Arc<GaitSchedule>,
     pub(crate) goal: SVector<f64, 24>,
+    pub(crate) steps: Arc<StepPlan>,
 }
 
 impl Default for Hyq {
@@ -379,6 +426,7 @@ impl Hyq {
             goal: core.standing,
             core: Arc::new(core),
             gait: Arc::new(gait),
+            steps: Arc::default(),
         })
     }
 
@@ -417,6 +465,32 @@ impl Hyq {
     pub fn with_gait_schedule(mut self, gait: impl Into<Arc<GaitSchedule>>) -> Self {
         self.set_gait_schedule(gait);
         self
+    }
+
+    /// The planned steps of the swing feet (used with swing-foot tracking).
+    pub fn step_plan(&self) -> &StepPlan {
+        &self.steps
+    }
+
+    /// Replaces the planned steps (the MPC does this every cycle; cheap).
+    pub fn set_step_plan(&mut self, plan: impl Into<Arc<StepPlan>>) {
+        self.steps = plan.into();
+    }
+
+    /// The horizontal velocity target `Δ σ̇(t)` of swing `leg` at `t` (zero in stance or
+    /// without tracking), world frame.
+    pub fn swing_horizontal_velocity(&self, leg: Leg, t: f64) -> [f64; 2] {
+        if !self.core.settings.swing_foothold_tracking {
+            return [0.0, 0.0];
+        }
+        match self.gait.swing_interval(leg, t) {
+            Some((lo, td)) => {
+                let d = self.steps.step(leg, lo).unwrap_or([0.0, 0.0]);
+                let r = self.core.swing.step_rate(lo, td, t);
+                [d[0] * r, d[1] * r]
+            }
+            None => [0.0, 0.0],
+        }
     }
 
     /// The goal state `x_d` of the cost.
@@ -678,11 +752,30 @@ impl Hyq {
             let w = self.foot_relative_velocity(pt, i);
             let uf = pt.v + pt.rot * w;
             let stance = flags.in_contact(leg);
+            // Swing velocity rows: (x, y with tracking,) then the normal.
+            let tracking = self.core.settings.swing_foothold_tracking;
+            let nvel = if tracking { 3 } else { 1 };
+            let ex = Vector3::x();
+            let ey = Vector3::y();
+            let dirs: [&Vector3<f64>; 3] = if tracking {
+                [&ex, &ey, &n]
+            } else {
+                [&n, &n, &n]
+            };
             if stance {
                 e.fixed_rows_mut::<3>(row).copy_from(&uf);
             } else {
-                e[row] = n.dot(&uf) - swing_target(&self.core, &self.gait, leg, t);
-                e.fixed_rows_mut::<3>(row + 1).copy_from(&pt.lambda[i]);
+                let vt = if tracking {
+                    self.swing_horizontal_velocity(leg, t)
+                } else {
+                    [0.0, 0.0]
+                };
+                let normal = swing_target(&self.core, &self.gait, leg, t);
+                for (k, d) in dirs.iter().take(nvel).enumerate() {
+                    let target = if k + 1 == nvel { normal } else { vt[k] };
+                    e[row + k] = d.dot(&uf) - target;
+                }
+                e.fixed_rows_mut::<3>(row + nvel).copy_from(&pt.lambda[i]);
             }
             if let (Some((cm, dm)), Some((cq, cu, sec))) = (lin.as_mut(), common.as_ref()) {
                 // Base-frame Jacobian W of w_i: columns θ (3), ω (3), q (12), q̇ (12).
@@ -722,23 +815,28 @@ impl Hyq {
                         }
                     }
                 } else {
-                    let nb = pt.rot.transpose() * n;
-                    let g = nb.transpose() * wm;
-                    for k in 0..3 {
-                        cm[(row, k)] = g[k];
-                        cm[(row, 6 + k)] = g[3 + k];
+                    for (kr, d) in dirs.iter().take(nvel).enumerate() {
+                        let out = row + kr;
+                        let nb = pt.rot.transpose() * *d;
+                        let g = nb.transpose() * wm;
+                        for k in 0..3 {
+                            cm[(out, k)] = g[k];
+                            cm[(out, 6 + k)] = g[3 + k];
+                        }
+                        for rr in 0..3 {
+                            cm[(out, 9 + rr)] = d[rr];
+                        }
+                        for k in 0..12 {
+                            cm[(out, 12 + k)] = g[6 + k];
+                            dm[(out, 12 + k)] = g[18 + k];
+                        }
                     }
                     for rr in 0..3 {
-                        cm[(row, 9 + rr)] = n[rr];
-                        dm[(row + 1 + rr, 3 * i + rr)] = 1.0;
-                    }
-                    for k in 0..12 {
-                        cm[(row, 12 + k)] = g[6 + k];
-                        dm[(row, 12 + k)] = g[18 + k];
+                        dm[(row + nvel + rr, 3 * i + rr)] = 1.0;
                     }
                 }
             }
-            row += if stance { 3 } else { 4 };
+            row += if stance { 3 } else { nvel + 3 };
         }
         row
     }
@@ -862,7 +960,11 @@ struct Point {
 impl SwitchedSystem<24, 24> for Hyq {
     fn capacities(&self) -> ConstraintCapacities {
         ConstraintCapacities {
-            state_input: HYQ_STATE_INPUT_CAPACITY,
+            state_input: if self.core.settings.swing_foothold_tracking {
+                HYQ_STATE_INPUT_CAPACITY_TRACKING
+            } else {
+                HYQ_STATE_INPUT_CAPACITY
+            },
             state: 0,
             inequality: HYQ_INEQUALITY_CAPACITY,
         }
@@ -1034,6 +1136,87 @@ mod tests {
         fn check<T: Send + Sync + Clone>() {}
         check::<Hyq>();
         check::<HyqReference>();
+    }
+
+    /// A trot model with swing-foot tracking and a step of (0.1, −0.05) m for every swing.
+    fn tracking_model() -> Hyq {
+        let mut hyq = Hyq::with_settings(HyqSettings {
+            swing_foothold_tracking: true,
+            ..HyqSettings::default()
+        })
+        .unwrap();
+        let mut plan = StepPlan::default();
+        for leg in Leg::ALL {
+            for k in 0..4 {
+                // The trot from 0: LF and RH swing in odd phases, RF and LH in even ones.
+                let first = usize::from(matches!(leg, Leg::Lf | Leg::Rh));
+                let lo = 0.4 * (2 * k + first) as f64;
+                plan.legs[leg.index()].push(PlannedStep {
+                    lift_off: lo,
+                    touch_down: lo + 0.4,
+                    step: [0.1, -0.05],
+                });
+            }
+        }
+        hyq.set_step_plan(plan);
+        hyq
+    }
+
+    #[test]
+    fn tracking_rows_prescribe_the_swing_velocity_and_have_exact_derivatives() {
+        let hyq = tracking_model();
+        let x0 = hyq.standing_state();
+        // Mode 6 (RF, LH stance) at t = 0.5: LF and RH swing (lift-off 0.4, touch-down 0.8).
+        let (mode, t) = (Mode(6), 0.5);
+        let u = hyq.gravity_compensating_input(mode);
+        let mut e = SVector::<f64, 24>::zeros();
+        let n = hyq.state_input_equality(mode, t, &x0, &u, &mut e).unwrap();
+        assert_eq!(n, 12 + 3 * 2);
+        assert_eq!(
+            hyq.capacities().state_input,
+            HYQ_STATE_INPUT_CAPACITY_TRACKING
+        );
+        // LF is leg 0, first: its rows are e_x·u_f − Δ_x σ̇, e_y·u_f − Δ_y σ̇, n·u_f − c, λ.
+        let rate = SwingProfile::new(0.1).step_rate(0.4, 0.8, t);
+        assert!(rate > 0.0);
+        let v = hyq.feet_velocities(&x0, &u)[0];
+        assert!((e[0] - (v[0] - 0.1 * rate)).abs() < 1e-12);
+        assert!((e[1] - (v[1] + 0.05 * rate)).abs() < 1e-12);
+        assert_eq!(
+            hyq.swing_horizontal_velocity(Leg::Lf, t),
+            [0.1 * rate, -0.05 * rate]
+        );
+        assert_eq!(hyq.swing_horizontal_velocity(Leg::Rf, t), [0.0, 0.0]);
+        // Derivatives against central differences at random points of every mode.
+        let mut pts = Vec::new();
+        let mut seed = 3u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        for m in 0..16 {
+            let mode = Mode(m);
+            for _ in 0..4 {
+                let mut x = x0;
+                let mut u = hyq.gravity_compensating_input(mode);
+                for i in 0..24 {
+                    x[i] += 0.2 * rnd();
+                    u[i] += if i < 12 { 50.0 * rnd() } else { rnd() };
+                }
+                pts.push(ocs_core::EvalPoint {
+                    mode,
+                    t: 0.05 + 1.5 * (0.5 + 0.5 * rnd()),
+                    x,
+                    u,
+                });
+            }
+        }
+        let rep = ocs_core::check_derivatives(&hyq, &pts).unwrap();
+        for (block, err) in rep.blocks() {
+            assert!(err <= 1e-6, "block {block}: {err:e}\n{rep}");
+        }
     }
 
     #[test]

@@ -12,6 +12,11 @@
 //! `z(½) = h`. The model constrains the normal foot velocity to `c(t)`; integrated from a
 //! foot at rest on the ground it traces `z(s)`. Outside `[t_lo, t_td]`, and for an unbounded
 //! interval, `c = 0`.
+//!
+//! With swing-foot tracking ([`HyqSettings::swing_foothold_tracking`](super::HyqSettings)) the
+//! foot also moves tangentially by a planned step `Δ` (lift-off point to foothold) along the
+//! quintic `σ(s) = 10s³ − 15s⁴ + 6s⁵`: tangential velocity `Δ σ'(s) / T`, zero with zero
+//! acceleration at both ends, so the foot lands without horizontal speed.
 
 use serde::{Deserialize, Serialize};
 
@@ -52,9 +57,40 @@ impl SwingProfile {
     }
 }
 
+impl SwingProfile {
+    /// `σ'(s) / T`, the rate of the tangential step fraction `σ(s) = 10s³ − 15s⁴ + 6s⁵`
+    /// \[1/s\]; 0 outside the swing. The tangential foot velocity is `Δ` times this.
+    pub fn step_rate(&self, lift_off: f64, touch_down: f64, t: f64) -> f64 {
+        Self::phase(lift_off, touch_down, t).map_or(0.0, |(s, period)| {
+            let w = s * (1.0 - s);
+            30.0 * w * w / period
+        })
+    }
+}
+
 impl Default for SwingProfile {
     /// Apex height 0.1 m.
     fn default() -> Self {
         Self::new(0.1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_step_rate_integrates_to_one_and_vanishes_at_the_ends() {
+        let p = SwingProfile::default();
+        let (lo, td) = (0.2, 0.6);
+        let n = 4000;
+        let h = (td - lo) / n as f64;
+        let total: f64 = (0..n)
+            .map(|k| p.step_rate(lo, td, lo + (k as f64 + 0.5) * h) * h)
+            .sum();
+        assert!((total - 1.0).abs() < 1e-6, "{total}");
+        assert_eq!(p.step_rate(lo, td, lo), 0.0);
+        assert_eq!(p.step_rate(lo, td, td), 0.0);
+        assert_eq!(p.step_rate(lo, f64::INFINITY, 0.3), 0.0);
     }
 }
