@@ -283,3 +283,81 @@ fn simulated_runs_are_bit_reproducible() {
         "two runs differ"
     );
 }
+
+#[test]
+fn the_real_time_loop_runs_the_mpc_in_its_own_thread() {
+    let (hyq, mut mpc, mut plant, s) = setup(Task::TrotInPlace, HyqPlantSettings::default());
+    let options = RunOptions {
+        clock: Clock::RealTime,
+        duration: 0.8,
+        standing_height: hyq.standing_state()[5],
+    };
+    let log = run(&hyq, &mut mpc, &mut plant, &s, &options, &mut |_| {});
+    let sum = summarize(
+        &log,
+        &hyq,
+        Vector2::new(hyq.standing_state()[3], hyq.standing_state()[4]),
+    );
+    report("real time", &sum);
+    assert!(!sum.fell);
+    assert!(log.calls.len() >= 2, "{} calls", log.calls.len());
+    assert!(log.plans.len() >= 2);
+    // Paced to the wall clock: 0.8 s of simulation took at least 0.8 s.
+    assert!(log.wall_s >= 0.8, "{} s", log.wall_s);
+    assert_eq!(sum.mpc_failures, 0);
+}
+
+#[test]
+fn goes_to_a_goal_forward_and_sideways() {
+    let task = Task::go_to(1.0, 0.5, 0.8);
+    let (hyq, mut mpc, mut plant, s) = setup(task, HyqPlantSettings::default());
+    let goal = mpc.target_xy();
+    let log = run_sim(&mut mpc, &mut plant, &hyq, &s, 6.0);
+    let sum = summarize(&log, &hyq, goal);
+    report("go-to (1, 0.5) m", &sum);
+    println!("goal error {:.3} m", sum.goal_error_m);
+    assert!(!sum.fell);
+    assert!(
+        sum.goal_error_m < 0.05,
+        "{} m from the goal",
+        sum.goal_error_m
+    );
+    assert!(sum.max_abs_roll_deg < 10.0 && sum.max_abs_pitch_deg < 10.0);
+    assert_eq!(sum.mpc_failures, 0);
+}
+
+#[test]
+fn tracked_swing_feet_land_still_on_their_footholds() {
+    let hyq = Hyq::with_settings(ocs::models::legged::HyqSettings {
+        swing_foothold_tracking: true,
+        ..Default::default()
+    })
+    .unwrap()
+    .with_gait_schedule(stand_then(Gait::trot(), 0.0, 0.4));
+    let x0 = hyq.standing_state();
+    let s = settings();
+    let mut mpc = HyqMpc::new(hyq.clone(), s.clone(), Task::TrotInPlace, x0).unwrap();
+    let mut plant = HyqPlant::new(hyq.clone(), HyqPlantSettings::default(), 0.0, x0);
+    let log = run_sim(&mut mpc, &mut plant, &hyq, &s, 3.6);
+    let sum = summarize(&log, &hyq, Vector2::new(x0[3], x0[4]));
+    report("footholds", &sum);
+    println!(
+        "{} touch-downs: speed ≤ {:.3} m/s, foothold error ≤ {:.3} m",
+        sum.touchdowns, sum.touchdown_speed_max_mps, sum.foothold_error_max_m
+    );
+    assert!(!sum.fell);
+    assert!(sum.touchdowns >= 12, "{} touch-downs", sum.touchdowns);
+    assert!(sum.max_abs_roll_deg < 5.0 && sum.max_abs_pitch_deg < 5.0);
+    assert!(sum.com_xy_drift_m < 0.05, "drift {}", sum.com_xy_drift_m);
+    assert!(
+        sum.touchdown_speed_max_mps <= 0.05,
+        "{}",
+        sum.touchdown_speed_max_mps
+    );
+    assert!(
+        sum.foothold_error_max_m <= 0.02,
+        "{}",
+        sum.foothold_error_max_m
+    );
+    assert_eq!(sum.mpc_failures, 0);
+}

@@ -36,6 +36,6 @@ pub use mpc::{extend_policy, feedback_corrected, GaitedSystem, Mpc, MpcError, Pl
 pub use plant::{HyqPlant, HyqPlantSettings, Noise, Plant, PlantError, Push, StepReport};
 pub use report::{write_report, ReportError};
 pub use runtime::{fallen, run, CallLog, Clock, RunLog, RunOptions, StepLog};
-pub use settings::{MpcConfig, MpcSettings, MpcSettingsError, SolverKind};
+pub use settings::{MpcConfig, MpcSettings, MpcSettingsError, SolverKind, TerminalSettings};
 pub use summary::{summarize, Summary};
 pub use task::{stand_then, HyqMpc, Planner, Task};

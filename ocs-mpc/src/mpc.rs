@@ -21,10 +21,15 @@
 //!    `[t, t_f]`. The first call has no previous policy; it starts from the operating point
 //!    ([`Start::Operating`]) with `initial_iterations`.
 //!
-//! **Terminal value.** The paper adds the value function of an infinite-horizon LQR of the
-//! mode at `t_f` (line 11). `ocs-core` has no algebraic Riccati solver yet; the horizon ends
-//! with the model's own terminal cost (for HyQ `Φ = ½‖x − x_d‖²_{Q_f}` at the end of every
-//! mode), as the offline solves do.
+//! **Terminal value** (lines 9–11). Whenever the final time moves (a mode is appended), the
+//! model is linearised at the previous plan's final state in the mode that follows `t_f`, with
+//! that mode's operating input; its state-input equalities are projected out and the
+//! (discounted) CARE of [`ocs_core::lqr`] gives `S`. The solver adds
+//! `V_f(x) = ½ (x − x_d)ᵀ S (x − x_d)` at `t_f` to the model's own terminal cost
+//! ([`MpcSettings::terminal`]). Where the CARE has no stabilising solution, the horizon ends
+//! with the model's terminal cost alone (counted, [`Mpc::lqr_failures`]). The LQR policy is
+//! not appended past `t_f`: the warm start holds the previous gait period's policy there
+//! instead (see [`extend_policy`]).
 //!
 //! **FastSLQ across calls.** `Slq` starts every solve without a previous value function, and
 //! the partitioned backward pass needs one: with one iteration per call a FastSLQ MPC runs
@@ -64,6 +69,12 @@ pub trait GaitedSystem<const NX: usize, const NU: usize>: SwitchedSystem<NX, NU>
     ) -> SVector<f64, NX> {
         SVector::zeros()
     }
+    /// The mode active right after `t`.
+    fn mode_after(&self, t: f64) -> Mode;
+    /// The state the terminal value regulates to (the cost's goal), if there is one.
+    fn goal_state(&self) -> Option<SVector<f64, NX>> {
+        None
+    }
 }
 
 impl GaitedSystem<24, 24> for ocs_models::legged::Hyq {
@@ -80,6 +91,12 @@ impl GaitedSystem<24, 24> for ocs_models::legged::Hyq {
         let segs = self.gait_schedule().segments();
         let seg = segs.iter().rev().find(|s| s.start <= t).or(segs.first())?;
         Some(seg.gait.cycle_duration())
+    }
+    fn mode_after(&self, t: f64) -> Mode {
+        self.gait_schedule().mode_at(t)
+    }
+    fn goal_state(&self) -> Option<SVector<f64, 24>> {
+        Some(*self.goal())
     }
     fn periodic_offset(
         &self,
@@ -185,6 +202,9 @@ pub struct Plan<const NX: usize, const NU: usize> {
     pub partitioned: bool,
     /// Wall time of the call \[ms\].
     pub solve_ms: f64,
+    /// Whether the LQR terminal value was in the problem (false: the model's terminal cost
+    /// only, because it is off or the CARE had no stabilising solution for this horizon).
+    pub lqr_terminal: bool,
 }
 
 impl<const NX: usize, const NU: usize> Plan<NX, NU> {
@@ -220,6 +240,13 @@ pub struct Mpc<Sys, const NX: usize, const NU: usize> {
     last: Option<Arc<Plan<NX, NU>>>,
     warm: Policy<NX, NU>,
     calls: u64,
+    care: Option<ocs_core::CareSolver<NX, NU>>,
+    /// The final time the terminal value was computed for, and whether it was set.
+    terminal_for: Option<(f64, bool)>,
+    last_s: Option<SMatrix<f64, NX, NX>>,
+    lq: ocs_core::LqPoint<NX, NU>,
+    proj: Box<ocs_core::slq::riccati::ProjectedLq<NX, NU>>,
+    lqr_failures: u64,
 }
 
 impl<Sys, const NX: usize, const NU: usize> Mpc<Sys, NX, NU>
@@ -235,6 +262,7 @@ where
         let schedule = system
             .mode_schedule(0.0, tf)
             .map_err(|source| MpcError::Horizon { t: 0.0, source })?;
+        let lq = system.create_lq_point();
         let problem = Problem::new(system, schedule, tf)?;
         Ok(Self {
             settings,
@@ -243,6 +271,12 @@ where
             problem,
             last: None,
             warm: Policy::default(),
+            care: None,
+            terminal_for: None,
+            last_s: None,
+            lq,
+            proj: Box::default(),
+            lqr_failures: 0,
             calls: 0,
         })
     }
@@ -265,6 +299,59 @@ where
     /// The last valid plan.
     pub fn last_plan(&self) -> Option<&Arc<Plan<NX, NU>>> {
         self.last.as_ref()
+    }
+
+    /// Horizons whose LQR terminal value could not be computed (the model's terminal cost
+    /// was used alone).
+    pub fn lqr_failures(&self) -> u64 {
+        self.lqr_failures
+    }
+
+    /// The LQR terminal value for the horizon ending at `tf`: the mode after `tf`, linearised
+    /// at `x_f` with its operating input (Algorithm 2, lines 9–11). `None` when the CARE has
+    /// no stabilising solution (counted, logged).
+    fn lqr_terminal(
+        &mut self,
+        tf: f64,
+        x_f: &SVector<f64, NX>,
+    ) -> Option<ocs_core::FinalValue<NX>> {
+        let ts = &self.settings.terminal;
+        let sys = &self.problem.system;
+        let mode = sys.mode_after(tf);
+        let u = sys.operating_input(tf, mode);
+        if sys.lq_model(mode, tf, x_f, &u, &mut self.lq).is_err() {
+            self.lqr_failures += 1;
+            return None;
+        }
+        self.lq.cost.dxx *= ts.state_weight_scale;
+        self.lq.cost.duu *= ts.input_weight_scale;
+        self.lq.cost.dxu *= (ts.state_weight_scale * ts.input_weight_scale).sqrt();
+        if self.proj.project(&self.lq, 0.0).is_err() {
+            self.lqr_failures += 1;
+            return None;
+        }
+        if self.care.is_none() {
+            let cs = ocs_core::CareSettings {
+                discount: ts.discount,
+                ..ocs_core::CareSettings::default()
+            };
+            self.care = ocs_core::CareSolver::new(cs).ok();
+        }
+        let care = self.care.as_mut()?;
+        match care.solve_projected(&self.proj, self.last_s.as_ref()) {
+            Ok(sol) => {
+                self.last_s = Some(sol.s);
+                let nominal = sys.goal_state().unwrap_or(*x_f);
+                Some(ocs_core::FinalValue::quadratic(nominal, sol.s))
+            }
+            Err(e) => {
+                self.lqr_failures += 1;
+                eprintln!(
+                    "LQR terminal value at t_f = {tf:.3} (mode {mode:?}): {e}; the model's terminal cost alone"
+                );
+                None
+            }
+        }
     }
 
     /// Calls so far (failed ones included).
@@ -308,6 +395,25 @@ where
                 .map_err(|source| MpcError::Solver { t, source })?;
             self.warm_settings = warm;
         }
+        // The terminal value, once per horizon end (when a mode is appended).
+        let due = self
+            .terminal_for
+            .is_none_or(|(done, _)| (done - tf).abs() > 1e-9);
+        if self.settings.terminal.lqr && due {
+            let x_f = self
+                .last
+                .as_ref()
+                .and_then(|p| p.trajectory.states.last().copied())
+                .unwrap_or(*x0);
+            let v = self.lqr_terminal(tf, &x_f);
+            let set = v.is_some();
+            self.solver
+                .set_final_value(v)
+                .map_err(|source| MpcError::Solver { t, source })?;
+            self.terminal_for = Some((tf, set));
+        }
+        let lqr_terminal =
+            self.settings.terminal.lqr && self.terminal_for.is_some_and(|(_, set)| set);
         let sys = &self.problem.system;
         let result = match &self.last {
             Some(prev) => match extend_policy(&prev.policy, &prev.trajectory, &self.problem) {
@@ -339,6 +445,7 @@ where
             alpha: last_it.alpha,
             partitioned: last_it.partitioned,
             solve_ms: clock.elapsed().as_secs_f64() * 1e3,
+            lqr_terminal,
         };
         if !plan.is_finite() {
             return Err(MpcError::NonFinitePlan { t });
@@ -452,4 +559,83 @@ pub fn feedback_corrected<const NX: usize, const NU: usize>(
     }
     Policy::new(traj.times.clone(), ff, gains, traj.modes.clone())?
         .with_projection(policy.projection())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ocs_models::legged::Hyq;
+
+    #[test]
+    fn the_horizon_ends_n_whole_modes_after_the_current_one() {
+        // Trot from t = 0, 0.4 s phases, n = 2: t_f = t_{i+3}.
+        let mpc = Mpc::new(Hyq::default(), MpcSettings::default()).unwrap();
+        for (t, tf) in [
+            (0.0, 1.2),
+            (0.1, 1.2),
+            (0.399, 1.2),
+            (0.4, 1.6),
+            (0.41, 1.6),
+            (1.0, 2.0),
+        ] {
+            assert!(
+                (mpc.horizon_end(t) - tf).abs() < 1e-9,
+                "t {t}: {}",
+                mpc.horizon_end(t)
+            );
+            let s = mpc.system().mode_schedule(t, tf).unwrap();
+            assert_eq!(
+                s.modes().len(),
+                3,
+                "t {t}: the current mode and two complete ones"
+            );
+        }
+        let three = Mpc::new(
+            Hyq::default(),
+            MpcSettings {
+                modes_ahead: 3,
+                ..MpcSettings::default()
+            },
+        )
+        .unwrap();
+        assert!((three.horizon_end(0.5) - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_warm_start_copies_the_policy_one_gait_period_back() {
+        let hyq = Hyq::default();
+        let mut problem = hyq.problem(0.0, 1.2).unwrap();
+        // A policy on [0, 1.2] (modes 9, 6, 9) whose feedforward is its own time stamp.
+        let schedule = problem.schedule().clone();
+        let times: Vec<f64> = (0..=12).map(|k| k as f64 * 0.1).collect();
+        let ff: Vec<SVector<f64, 24>> = times.iter().map(|&t| SVector::from_element(t)).collect();
+        let gains = vec![SMatrix::<f64, 24, 24>::identity(); times.len()];
+        let modes: Vec<Mode> = times.iter().map(|&t| schedule.mode_at(t)).collect();
+        let prev = Policy::new(times, ff, gains, modes).unwrap();
+        let schedule = hyq.mode_schedule(0.5, 1.6).unwrap();
+        problem.set_horizon(schedule, 1.6).unwrap();
+        let ext = extend_policy(&prev, &Trajectory::default(), &problem).unwrap();
+        assert_eq!(ext.times().last().copied(), Some(1.6));
+        // Past the old end, the policy of 0.8 s earlier (same mode).
+        for t in [1.25, 1.4, 1.55] {
+            let u = ext.feedforward_at(t, false);
+            assert!((u[0] - (t - 0.8)).abs() < 1e-9, "t {t}: {}", u[0]);
+            assert_eq!(ext.mode_at(t, false), prev.mode_at(t - 0.8, false));
+            assert_eq!(ext.gain_at(t, false), SMatrix::<f64, 24, 24>::identity());
+        }
+        // Before it, unchanged.
+        assert_eq!(
+            ext.feedforward_at(0.75, false),
+            prev.feedforward_at(0.75, false)
+        );
+        // Without a period to copy from (policy too short), the operating input, no feedback.
+        let short = Policy::constant(1.0, 1.2, SVector::zeros());
+        let ext = extend_policy(&short, &Trajectory::default(), &problem).unwrap();
+        let u = ext.feedforward_at(1.4, false);
+        assert_eq!(
+            u,
+            hyq.gravity_compensating_input(hyq.gait_schedule().mode_at(1.4))
+        );
+        assert_eq!(ext.gain_at(1.4, false), SMatrix::<f64, 24, 24>::zeros());
+    }
 }

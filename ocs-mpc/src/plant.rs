@@ -264,6 +264,12 @@ impl HyqPlant {
         let flags = ContactFlags::from_mode(mode);
         let feet = self.model.feet_positions(&x);
         let k = self.settings.foot_hold_gain;
+        // A swing leg's rows: its velocity rows (normal; x, y first with tracking), then λ = 0.
+        let nvel = if self.model.settings().swing_foothold_tracking {
+            3
+        } else {
+            1
+        };
         let mut d = SMatrix::<f64, 12, 24>::zeros();
         let mut r = SVector::<f64, 12>::zeros();
         let (mut row, mut out) = (0, 0);
@@ -272,7 +278,7 @@ impl HyqPlant {
             let (first, rows) = if flags.in_contact(leg) {
                 (0, 3)
             } else {
-                (1, 3)
+                (nvel, 3)
             };
             for j in 0..rows {
                 let src = row + first + j;
@@ -283,7 +289,7 @@ impl HyqPlant {
                 }
                 out += 1;
             }
-            row += if flags.in_contact(leg) { 3 } else { 4 };
+            row += if flags.in_contact(leg) { 3 } else { nvel + 3 };
         }
         let gram = d * d.transpose();
         let chol = gram
@@ -466,16 +472,26 @@ mod tests {
     }
 
     #[test]
-    fn standing_still_under_gravity_compensation_stays_put() {
+    fn stance_feet_stay_where_they_touched_down() {
         let hyq = Hyq::default().with_gait_schedule(ocs_models::legged::GaitSchedule::default());
         let x0 = hyq.standing_state();
+        let feet0 = hyq.feet_positions(&x0);
+        // Equal forces do not balance the moment about the CoM: the body turns, the joints
+        // follow, the feet stay.
         let u = hyq.gravity_compensating_input(Mode(15));
-        let mut plant = HyqPlant::new(hyq, HyqPlantSettings::default(), 0.0, x0);
-        for _ in 0..500 {
+        let mut plant = HyqPlant::new(hyq.clone(), HyqPlantSettings::default(), 0.0, x0);
+        for _ in 0..300 {
             plant.step(&u, 1e-3).unwrap();
         }
-        assert!((plant.time() - 0.5).abs() < 1e-12);
-        let dx = (plant.state() - x0).abs().max();
-        assert!(dx < 1e-3, "drifted by {dx}");
+        assert!((plant.time() - 0.3).abs() < 1e-12);
+        let moved = (plant.state() - x0).abs().max();
+        assert!(moved > 1e-3, "the body moves ({moved})");
+        let slip = hyq
+            .feet_positions(plant.state())
+            .iter()
+            .zip(&feet0)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, f64::max);
+        assert!(slip < 1e-3, "feet slipped {slip} m");
     }
 }

@@ -175,12 +175,13 @@ fn write_csv(dir: &Path, log: &RunLog, hyq: &Hyq) -> Result<(), ReportError> {
         let flat: Vec<f64> = f.iter().flat_map(|v| [v[0], v[1], v[2]]).collect();
         let _ = writeln!(feet, "{},{},{}", st.t, st.mode.0, join(&flat));
     }
-    let mut mpc =
-        String::from("call,t,tf,solve_ms,status,iterations,cost,alpha,partitioned,error\n");
+    let mut mpc = String::from(
+        "call,t,tf,solve_ms,status,iterations,cost,alpha,partitioned,lqr_terminal,error\n",
+    );
     for c in &log.calls {
         let _ = writeln!(
             mpc,
-            "{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{}",
             c.call,
             c.t,
             c.tf,
@@ -190,6 +191,7 @@ fn write_csv(dir: &Path, log: &RunLog, hyq: &Hyq) -> Result<(), ReportError> {
             c.cost,
             c.alpha,
             c.partitioned,
+            c.lqr_terminal,
             c.error.as_ref().map_or(String::new(), |e| format!(
                 "\"{}\"",
                 e.to_string().replace('"', "'")
@@ -215,7 +217,7 @@ fn plot_com(dir: &Path, log: &RunLog) -> Result<(), ReportError> {
             Curve::new("planned", series(log, |s| s.planned_x[idx] * scale)).dashed(),
             Curve::new("actual", series(log, |s| s.x[idx] * scale)).color(1),
         ],
-        spans: stance_spans(log, Leg::Lf, "LF-RH stance"),
+        spans: stance_spans(log, Leg::Lf, "LF in stance"),
         ..Panel::default()
     };
     figure(

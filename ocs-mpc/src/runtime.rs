@@ -87,6 +87,8 @@ pub struct CallLog {
     pub alpha: f64,
     /// Partitioned backward pass in the last iteration.
     pub partitioned: bool,
+    /// The LQR terminal value was in the problem.
+    pub lqr_terminal: bool,
     /// The failure, if the call failed.
     pub error: Option<MpcError>,
 }
@@ -108,6 +110,8 @@ pub struct RunLog {
     pub fell: bool,
     /// Wall time of the run \[s\].
     pub wall_s: f64,
+    /// The planner's footholds ([`Planner::footholds`]) at the end of the run.
+    pub footholds: Vec<(usize, f64, [f64; 2])>,
 }
 
 impl RunLog {
@@ -155,6 +159,7 @@ fn call_log(
             cost: p.cost,
             alpha: p.alpha,
             partitioned: p.partitioned,
+            lqr_terminal: p.lqr_terminal,
             error: None,
         },
         Err(e) => CallLog {
@@ -168,6 +173,7 @@ fn call_log(
             cost: f64::NAN,
             alpha: 0.0,
             partitioned: false,
+            lqr_terminal: false,
             error: Some(e.clone()),
         },
     }
@@ -215,7 +221,7 @@ pub fn run(
     on_status: &mut dyn FnMut(&RunLog),
 ) -> RunLog {
     let (duration, standing_height) = (options.duration, options.standing_height);
-    match options.clock {
+    let mut log = match options.clock {
         Clock::Simulated => run_simulated(
             model,
             planner,
@@ -234,7 +240,9 @@ pub fn run(
             standing_height,
             on_status,
         ),
-    }
+    };
+    log.footholds = planner.footholds();
+    log
 }
 
 struct Stepper {
@@ -264,7 +272,10 @@ impl Stepper {
                 } else {
                     plan.trajectory.state_at(t)
                 };
-                let u = self.controller.input(t, &y).unwrap_or_else(SVector::zeros);
+                // The sample at `t` belongs to the step [t, t + dt): evaluate on the right side
+                // of a switch that the step-count clock may place a rounding error before `t`.
+                let tc = t + 1e-9 * (1.0 + t.abs());
+                let u = self.controller.input(tc, &y).unwrap_or_else(SVector::zeros);
                 (
                     u,
                     plan.trajectory.state_at(t),

@@ -18,6 +18,34 @@ pub enum SolverKind {
     FastSlq,
 }
 
+/// The terminal value of the horizon (Algorithm 2, lines 9–11).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TerminalSettings {
+    /// Add the infinite-horizon LQR value `½ (x − x_d)ᵀ S (x − x_d)` of the mode after `t_f`
+    /// (the model linearised at the previous plan's final state, the mode's state-input
+    /// equalities projected out, `ocs_core::lqr`) to the model's terminal cost. Default true.
+    pub lqr: bool,
+    /// Scale of the model's running state weight `Q` in the LQR's cost. Default 1.
+    pub state_weight_scale: f64,
+    /// Scale of the model's running input weight `R` in the LQR's cost. Default 1.
+    pub input_weight_scale: f64,
+    /// Discount rate `ε` \[1/s\] of the LQR, for the marginal modes a legged robot's stance
+    /// leaves uncontrollable (`ocs_core::lqr` docs). Default 0.1.
+    pub discount: f64,
+}
+
+impl Default for TerminalSettings {
+    fn default() -> Self {
+        Self {
+            lqr: true,
+            state_weight_scale: 1.0,
+            input_weight_scale: 1.0,
+            discount: 0.1,
+        }
+    }
+}
+
 /// Settings of the MPC (Algorithm 2) and of the closed loop around it.
 ///
 /// Settings the MPC keeps fixed between calls, by design: the solver's state-only penalty ρ
@@ -60,6 +88,8 @@ pub struct MpcSettings {
     /// Largest forward-pass step of the MPC's solver \[s\] (it sets the time grid): coarser is
     /// cheaper per iteration. Overrides `slq.forward.max_step`. Default 0.01.
     pub forward_max_step: f64,
+    /// The terminal value: LQR weights and discount.
+    pub terminal: TerminalSettings,
     /// The remaining solver settings. `max_iterations`, `backward_pass`, `threads` and
     /// `forward.max_step` are overridden by the fields above.
     pub slq: SlqSettings,
@@ -79,6 +109,7 @@ impl Default for MpcSettings {
             sim_dt: 0.001,
             deadline_s: None,
             forward_max_step: 0.01,
+            terminal: TerminalSettings::default(),
             slq: SlqSettings::default(),
         }
     }
@@ -152,6 +183,19 @@ impl MpcSettings {
         }
         if !(self.forward_max_step.is_finite() && self.forward_max_step > 0.0) {
             return bad("forward_max_step", "must be finite and positive");
+        }
+        let t = &self.terminal;
+        if !(t.state_weight_scale.is_finite() && t.state_weight_scale >= 0.0) {
+            return bad(
+                "terminal.state_weight_scale",
+                "must be finite and non-negative",
+            );
+        }
+        if !(t.input_weight_scale.is_finite() && t.input_weight_scale > 0.0) {
+            return bad("terminal.input_weight_scale", "must be finite and positive");
+        }
+        if !(t.discount.is_finite() && t.discount >= 0.0) {
+            return bad("terminal.discount", "must be finite and non-negative");
         }
         self.solver_settings(false).validate()?;
         Ok(())
@@ -265,6 +309,19 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_configuration_is_the_default() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/data/hyq_mpc.toml");
+        assert_eq!(
+            MpcConfig::from_toml_file(path).unwrap(),
+            MpcConfig::default()
+        );
+        assert!(matches!(
+            MpcConfig::from_toml_file("/nonexistent.toml"),
+            Err(MpcSettingsError::Io { .. })
+        ));
+    }
+
+    #[test]
     fn errors_name_the_field() {
         for (toml, field) in [
             ("[mpc]\nmodes_ahead = 0", "modes_ahead"),
@@ -273,6 +330,7 @@ mod tests {
             ("[mpc]\ncontrol_rate_hz = 5000.0", "control_rate_hz"),
             ("[mpc]\ndeadline_s = 0.0", "deadline_s"),
             ("[mpc]\niterations_per_call = 0", "iterations_per_call"),
+            ("[mpc.terminal]\ndiscount = -1.0", "terminal.discount"),
         ] {
             let e = MpcConfig::from_toml_str(toml).unwrap_err();
             assert!(
@@ -280,8 +338,9 @@ mod tests {
                 "{toml}: {e}"
             );
         }
-        let e = MpcConfig::from_toml_str("[mpc.slq]\nmax_iterations = 0\n[mpc]\n");
-        assert!(e.is_err());
+        let e = MpcConfig::from_toml_str("[mpc.slq]\ncost_tolerance = -1.0").unwrap_err();
+        assert!(matches!(e, MpcSettingsError::Solver(_)), "{e}");
+        assert!(e.to_string().contains("cost_tolerance"), "{e}");
         let e = MpcConfig::from_toml_str("[model]\ngravity = -1.0").unwrap_err();
         assert!(e.to_string().contains("gravity"), "{e}");
         assert!(matches!(

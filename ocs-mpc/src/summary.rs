@@ -52,10 +52,18 @@ pub struct Summary {
     pub projection_joint_velocity_correction_max_radps: f64,
     /// Largest horizontal foot speed in the step before a touch-down \[m/s\].
     pub touchdown_speed_max_mps: f64,
-    /// Largest horizontal distance of a touch-down from its Raibert foothold \[m\]:
-    /// `p_xy + R_z(ψ) r_i^stand + ½ T_stance v_xy` at touch-down, `r_i^stand` the foot's
-    /// standing position relative to the CoM. (Measured only: the planner does not track it.)
+    /// Largest horizontal distance of a touch-down from its foothold \[m\]: the planner's
+    /// last planned foothold for that swing when it plans footholds
+    /// ([`Planner::footholds`](crate::Planner::footholds)), else the Raibert foothold
+    /// `p_xy + R_z(ψ) r_i^stand + ½ T_stance v_xy` at touch-down (`r_i^stand` the foot's
+    /// standing position relative to the CoM), measured only.
     pub foothold_error_max_m: f64,
+    /// Touch-downs measured.
+    pub touchdowns: usize,
+    /// Successful calls whose problem had the LQR terminal value.
+    pub lqr_terminal_calls: usize,
+    /// Successful calls whose last iteration ran a partitioned (FastSLQ) backward pass.
+    pub partitioned_calls: usize,
     /// Failed calls (any kind).
     pub mpc_failures: usize,
     /// Calls discarded for missing their deadline.
@@ -89,6 +97,8 @@ pub fn summarize(log: &RunLog, hyq: &Hyq, goal_xy: Vector2<f64>) -> Summary {
         ..Summary::default()
     };
     let ok: Vec<_> = log.calls.iter().filter(|c| c.error.is_none()).collect();
+    s.lqr_terminal_calls = ok.iter().filter(|c| c.lqr_terminal).count();
+    s.partitioned_calls = ok.iter().filter(|c| c.partitioned).count();
     let mut ms: Vec<f64> = ok.iter().map(|c| c.solve_ms).collect();
     ms.sort_by(f64::total_cmp);
     s.solve_ms_p50 = percentile(&ms, 0.5);
@@ -157,10 +167,18 @@ pub fn summarize(log: &RunLog, hyq: &Hyq, goal_xy: Vector2<f64>) -> Summary {
                     let yaw = x[0];
                     let r = stand_feet[i] - com0;
                     let (c, sn) = (yaw.cos(), yaw.sin());
-                    let target = Vector2::new(
-                        x[3] + c * r[0] - sn * r[1] + 0.5 * stance * x[9],
-                        x[4] + sn * r[0] + c * r[1] + 0.5 * stance * x[10],
-                    );
+                    let planned = log
+                        .footholds
+                        .iter()
+                        .find(|f| f.0 == i && (f.1 - st.t).abs() < 2e-3)
+                        .map(|f| Vector2::new(f.2[0], f.2[1]));
+                    let target = planned.unwrap_or_else(|| {
+                        Vector2::new(
+                            x[3] + c * r[0] - sn * r[1] + 0.5 * stance * x[9],
+                            x[4] + sn * r[0] + c * r[1] + 0.5 * stance * x[10],
+                        )
+                    });
+                    s.touchdowns += 1;
                     let err = (Vector2::new(feet[i][0], feet[i][1]) - target).norm();
                     s.foothold_error_max_m = s.foothold_error_max_m.max(err);
                     let _ = pfeet;

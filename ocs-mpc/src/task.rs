@@ -3,7 +3,8 @@
 use crate::mpc::{Mpc, MpcError, Plan};
 use crate::settings::MpcSettings;
 use nalgebra::{SVector, Vector2};
-use ocs_models::legged::{Gait, GaitSchedule, Hyq};
+use ocs_models::legged::hyq::{PlannedStep, StepPlan};
+use ocs_models::legged::{Gait, GaitSchedule, Hyq, Leg};
 use std::sync::Arc;
 
 /// Something that turns a measurement into a plan: the MPC, possibly with a task around it.
@@ -11,6 +12,12 @@ use std::sync::Arc;
 pub trait Planner<const NX: usize, const NU: usize>: Send {
     /// One call from the measurement `(t, x)`.
     fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> Result<Arc<Plan<NX, NU>>, MpcError>;
+
+    /// The footholds planned so far, the last plan of each swing: `(leg, touch-down time,
+    /// world (x, y))`. Empty for a planner that plans none.
+    fn footholds(&self) -> Vec<(usize, f64, [f64; 2])> {
+        Vec::new()
+    }
 }
 
 impl<Sys, const NX: usize, const NU: usize> Planner<NX, NU> for Mpc<Sys, NX, NU>
@@ -27,9 +34,10 @@ where
 pub enum Task {
     /// Hold the standing pose (at the start position) while trotting.
     TrotInPlace,
-    /// Move the CoM by `displacement` (world x, y) from `start` on. The number of steps is
-    /// `⌈|d| / stride⌉` (the paper's average stride, 0.35 m) and the goal moves to the target
-    /// over that many gait phases; then the robot trots in place at the goal.
+    /// Move the CoM by `displacement` (world x, y) from `start` on. The number of strides is
+    /// `⌈|d| / stride⌉` (the paper's average stride, 0.35 m; a stride is one gait cycle, every
+    /// leg stepping once) and the goal moves to the target at constant speed over that many
+    /// gait cycles; then the robot trots in place at the goal.
     GoTo {
         /// Displacement \[m\].
         displacement: [f64; 2],
@@ -52,14 +60,28 @@ impl Task {
 }
 
 /// The HyQ MPC running a [`Task`]: before every call it sets the cost's goal state to where
-/// the task wants the CoM at the end of the horizon.
+/// the task wants the CoM at the end of the horizon, and, when the model tracks swing feet
+/// ([`HyqSettings::swing_foothold_tracking`](ocs_models::legged::HyqSettings)), plans the
+/// footholds of every swing in the horizon (Raibert's heuristic):
+///
+/// ```text
+/// p_fh = c_ref(t_td) + r_i^stand + ½ T_stance v_cmd + √(h/g) (v − v_cmd)
+/// ```
+///
+/// with `c_ref` the task's CoM reference, `r_i^stand` the foot's standing offset from the CoM,
+/// `v_cmd` the reference velocity and the capture term (measured CoM velocity `v`, CoM height
+/// `h`) for the current and next swing only. Each step runs from the foot's lift-off point (its
+/// measured position while in stance, else the previous planned foothold) to `p_fh`.
 pub struct HyqMpc {
     /// The MPC.
     pub mpc: Mpc<Hyq, 24, 24>,
     /// The task.
     pub task: Task,
     home: SVector<f64, 24>,
-    phase: f64,
+    cycle: f64,
+    stand: [Vector2<f64>; 4],
+    lift_off: Option<[Vector2<f64>; 4]>,
+    footholds: Vec<(usize, f64, [f64; 2])>,
 }
 
 impl HyqMpc {
@@ -71,16 +93,25 @@ impl HyqMpc {
         task: Task,
         home: SVector<f64, 24>,
     ) -> Result<Self, MpcError> {
-        let phase = hyq.gait_schedule().segments().last().map_or(0.4, |s| {
-            s.gait.cycle_duration() / s.gait.phases().len() as f64
-        });
+        let cycle = hyq
+            .gait_schedule()
+            .segments()
+            .last()
+            .map_or(0.8, |s| s.gait.cycle_duration());
+        let standing = hyq.standing_state();
+        let sf = hyq.feet_positions(&standing);
+        let stand =
+            [0, 1, 2, 3].map(|i| Vector2::new(sf[i][0] - standing[3], sf[i][1] - standing[4]));
         let mut mpc = Mpc::new(hyq, settings)?;
         mpc.system_mut().set_goal(home);
         Ok(Self {
             mpc,
             task,
             home,
-            phase,
+            cycle,
+            stand,
+            lift_off: None,
+            footholds: Vec::new(),
         })
     }
 
@@ -96,10 +127,78 @@ impl HyqMpc {
             } => {
                 let d = Vector2::from(displacement);
                 let steps = (d.norm() / stride.max(1e-6)).ceil().max(1.0);
-                let s = ((t - start) / (steps * self.phase)).clamp(0.0, 1.0);
+                let s = ((t - start) / (steps * self.cycle)).clamp(0.0, 1.0);
                 home + d * s
             }
         }
+    }
+
+    /// The reference CoM velocity (x, y) at `t`.
+    pub fn goal_velocity(&self, t: f64) -> Vector2<f64> {
+        let h = 1e-3;
+        (self.goal_xy(t + h) - self.goal_xy(t - h)) / (2.0 * h)
+    }
+
+    /// The planned steps of every swing of every leg on `[t, tf]` (see the type docs).
+    pub fn plan_steps(&mut self, t: f64, x: &SVector<f64, 24>, tf: f64) -> StepPlan {
+        let hyq = self.mpc.system();
+        let gait = hyq.gait_schedule().clone();
+        let g = hyq.settings().gravity.max(1e-9);
+        let feet = hyq.feet_positions(x);
+        let now = [0, 1, 2, 3].map(|i| Vector2::new(feet[i][0], feet[i][1]));
+        let mut lift = self.lift_off.unwrap_or(now);
+        let v = Vector2::new(x[9], x[10]);
+        let capture = (x[5].max(0.0) / g).sqrt();
+        let contacts = gait.contacts_at(t);
+        let phase = gait.phase_at(t);
+        let next_phase_end = gait.phase_at(phase.end).end;
+        let mut plan = StepPlan::default();
+        for leg in Leg::ALL {
+            let i = leg.index();
+            if contacts.in_contact(leg) {
+                lift[i] = now[i];
+            }
+            let mut from = lift[i];
+            let mut tau = t;
+            for _ in 0..32 {
+                if tau > tf + 1e-9 {
+                    break;
+                }
+                let ph = gait.phase_at(tau);
+                if !ph.contacts.in_contact(leg) {
+                    if let Some((lo, td)) = gait.swing_interval(leg, tau.max(ph.start)) {
+                        if lo.is_finite() && td.is_finite() && td > tau {
+                            let stance = gait.phase_at(td).end - td;
+                            let vc = self.goal_velocity(td);
+                            let mut target = self.goal_xy(td) + self.stand[i] + vc * (0.5 * stance);
+                            if lo <= next_phase_end {
+                                target += (v - self.goal_velocity(t)) * capture;
+                            }
+                            let d = target - from;
+                            match self
+                                .footholds
+                                .iter_mut()
+                                .find(|f| f.0 == i && (f.1 - td).abs() < 1e-6)
+                            {
+                                Some(f) => f.2 = [target[0], target[1]],
+                                None => self.footholds.push((i, td, [target[0], target[1]])),
+                            }
+                            plan.legs[i].push(PlannedStep {
+                                lift_off: lo,
+                                touch_down: td,
+                                step: [d[0], d[1]],
+                            });
+                            from = target;
+                            tau = td + 1e-6;
+                            continue;
+                        }
+                    }
+                }
+                tau = ph.end.max(tau + 1e-6);
+            }
+        }
+        self.lift_off = Some(lift);
+        plan
     }
 
     /// The final commanded CoM position (x, y).
@@ -116,7 +215,18 @@ impl Planner<24, 24> for HyqMpc {
         goal[3] = g[0];
         goal[4] = g[1];
         self.mpc.system_mut().set_goal(goal);
+        if self.mpc.system().settings().swing_foothold_tracking
+            && t.is_finite()
+            && x.iter().all(|v| v.is_finite())
+        {
+            let steps = self.plan_steps(t, x, tf);
+            self.mpc.system_mut().set_step_plan(steps);
+        }
         self.mpc.advance(t, x)
+    }
+
+    fn footholds(&self) -> Vec<(usize, f64, [f64; 2])> {
+        self.footholds.clone()
     }
 }
 

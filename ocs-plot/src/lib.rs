@@ -338,10 +338,12 @@ fn draw_panel(
         y += 20;
     }
     for l in &panel.hlines {
-        legend.draw(&PathElement::new(
-            vec![(6, y), (30, y)],
-            BLACK.mix(0.7).stroke_width(1),
-        ))?;
+        for k in 0..3 {
+            legend.draw(&PathElement::new(
+                vec![(6 + 9 * k, y), (12 + 9 * k, y)],
+                BLACK.mix(0.7).stroke_width(1),
+            ))?;
+        }
         legend.draw(&Text::new(l.label.as_str(), (36, y - 7), font.clone()))?;
         y += 20;
     }
