@@ -2,7 +2,7 @@
 //! real-time-iteration MPC, in closed loop with the contact-consistent simulator.
 //!
 //! `cargo run --release --example hyq_goto -- [--x M] [--y M] [--stride M] [--start S]
-//! [--duration S] [--realtime] [--threads N] [--footholds] [--config FILE] [--out DIR]`
+//! [--duration S] [--realtime] [--threads N] [--footholds] [--load-ramp S] [--config FILE] [--out DIR]`
 //!
 //! The robot stands for 0.4 s, then trots; at `--start` (default 0.8 s) the goal starts moving
 //! to `(x, y)` (default 1 m forward) over `⌈|d| / stride⌉` gait cycles (stride 0.35 m, as in
@@ -48,6 +48,10 @@ struct Args {
     /// speed (sets `model.swing_foothold_tracking`).
     #[arg(long)]
     footholds: bool,
+    /// Seconds over which the standing phase moves the load off the feet that lift first
+    /// (sets `model.stance_load_ramp`; 0 = the paper's cost, the load jumps at lift-off).
+    #[arg(long, default_value_t = 0.3)]
+    load_ramp: f64,
     /// MPC, model and gait settings (TOML with [mpc], [model], [gait], e.g.
     /// `ocs-mpc/data/hyq_mpc.toml`); flags override it.
     #[arg(long)]
@@ -92,6 +96,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     if args.footholds {
         cfg.model.swing_foothold_tracking = true;
     }
+    cfg.model.stance_load_ramp = args.load_ramp;
     cfg.validate()?;
     let hyq = Hyq::with_settings(cfg.model.clone())?.with_gait_schedule(stand_then(
         cfg.gait.clone(),

@@ -3,7 +3,7 @@
 //!
 //! `cargo run --release --example hyq_trot -- [--duration S] [--push N,START,DUR]
 //! [--mass-scale K] [--noise SIGMA] [--realtime] [--solver slq|fastslq] [--threads N]
-//! [--modes-ahead N] [--footholds] [--config FILE] [--out DIR]`
+//! [--modes-ahead N] [--footholds] [--load-ramp S] [--config FILE] [--out DIR]`
 //!
 //! The robot stands for 0.4 s (four feet), then trots with 0.4 s phases. By default the clock
 //! is simulated (MPC at 60 Hz of simulated time with a 15 ms modelled delay, reproducible);
@@ -65,6 +65,10 @@ struct Args {
     /// speed (sets `model.swing_foothold_tracking`).
     #[arg(long)]
     footholds: bool,
+    /// Seconds over which the standing phase moves the load off the feet that lift first
+    /// (sets `model.stance_load_ramp`; 0 = the paper's cost, the load jumps at lift-off).
+    #[arg(long, default_value_t = 0.3)]
+    load_ramp: f64,
     /// MPC, model and gait settings (TOML with [mpc], [model], [gait], e.g.
     /// `ocs-mpc/data/hyq_mpc.toml`); flags override it.
     #[arg(long)]
@@ -129,6 +133,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     if args.footholds {
         cfg.model.swing_foothold_tracking = true;
     }
+    cfg.model.stance_load_ramp = args.load_ramp;
     cfg.validate()?;
     let hyq = Hyq::with_settings(cfg.model.clone())?.with_gait_schedule(stand_then(
         cfg.gait.clone(),

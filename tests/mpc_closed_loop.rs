@@ -361,3 +361,47 @@ fn tracked_swing_feet_land_still_on_their_footholds() {
     );
     assert_eq!(sum.mpc_failures, 0);
 }
+
+/// Largest jump of a leg's applied normal force between consecutive steps in `[t0, t1]`.
+fn load_jump(log: &RunLog, leg: usize, t0: f64, t1: f64) -> f64 {
+    log.steps
+        .windows(2)
+        .filter(|w| w[0].t >= t0 && w[1].t <= t1)
+        .map(|w| (w[1].applied[3 * leg + 2] - w[0].applied[3 * leg + 2]).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn trotting_starts_from_standing_without_a_load_jump() {
+    let weight = Hyq::default().mass() * 9.81;
+    let mut jumps = Vec::new();
+    for ramp in [0.0, 0.3] {
+        let hyq = Hyq::with_settings(ocs::models::legged::HyqSettings {
+            stance_load_ramp: ramp,
+            ..Default::default()
+        })
+        .unwrap()
+        .with_gait_schedule(stand_then(Gait::trot(), 0.0, 0.4));
+        let x0 = hyq.standing_state();
+        let s = settings();
+        let mut mpc = HyqMpc::new(hyq.clone(), s.clone(), Task::TrotInPlace, x0).unwrap();
+        let mut plant = HyqPlant::new(hyq.clone(), HyqPlantSettings::default(), 0.0, x0);
+        let log = run_sim(&mut mpc, &mut plant, &hyq, &s, 0.7);
+        assert!(!log.fell);
+        // LF (leg 0) stays in stance at 0.4 s, RF (leg 1) lifts off: around the lift-off.
+        let lf = load_jump(&log, 0, 0.3, 0.5) / weight;
+        let rf = load_jump(&log, 1, 0.3, 0.5) / weight;
+        println!("load ramp {ramp} s: largest one-step load change LF {lf:.3} M g, RF {rf:.3} M g");
+        jumps.push(lf.max(rf));
+    }
+    assert!(
+        jumps[0] > 0.15,
+        "without the ramp the load jumps ({})",
+        jumps[0]
+    );
+    assert!(
+        jumps[1] < 0.05,
+        "with the ramp no leg's load jumps ({} M g)",
+        jumps[1]
+    );
+}

@@ -204,6 +204,11 @@ pub struct HyqSettings {
     /// optimiser the freedom of the swing legs' joint velocities. Default false (the paper's
     /// model: the normal velocity only).
     pub swing_foothold_tracking: bool,
+    /// Seconds before a lift-off from a stance the cost's desired input starts moving the
+    /// load off the feet that will lift ([`Hyq::desired_input`]), e.g. 0.3 for trotting from
+    /// standing without a leg's load jumping from a quarter to half of the weight. The
+    /// reference implementation does not implement it. Default 0 (off: the paper's cost).
+    pub stance_load_ramp: f64,
 }
 
 impl Default for HyqSettings {
@@ -219,6 +224,7 @@ impl Default for HyqSettings {
             standing_joint_angles: HYQ_STANDING_Q,
             weights: HyqWeights::default(),
             swing_foothold_tracking: false,
+            stance_load_ramp: 0.0,
         }
     }
 }
@@ -235,6 +241,9 @@ impl HyqSettings {
         }
         if !(self.friction_regularization.is_finite() && self.friction_regularization > 0.0) {
             return bad("friction_regularization", "must be finite and positive");
+        }
+        if !(self.stance_load_ramp.is_finite() && self.stance_load_ramp >= 0.0) {
+            return bad("stance_load_ramp", "must be finite and non-negative");
         }
         if !(self.swing_height.is_finite() && self.swing_height >= 0.0) {
             return bad("swing_height", "must be finite and non-negative");
@@ -515,6 +524,31 @@ impl Hyq {
     /// moment about the CoM only for a symmetric stance.)
     pub fn gravity_compensating_input(&self, mode: Mode) -> SVector<f64, 24> {
         self.core.gravity_compensating_input(mode)
+    }
+
+    /// The input the cost tracks at `t` in `mode`: the gravity-compensating input, except in
+    /// the last [`HyqSettings::stance_load_ramp`] seconds of a phase after which some stance
+    /// feet lift off (and none touches down): there it blends smoothly into the next mode's,
+    /// so that the feet about to lift unload gradually and the others take their share.
+    pub fn desired_input(&self, mode: Mode, t: f64) -> SVector<f64, 24> {
+        let ud = self.core.gravity_compensating_input(mode);
+        let ramp = self.core.settings.stance_load_ramp;
+        if ramp <= 0.0 {
+            return ud;
+        }
+        let phase = self.gait.phase_at(t);
+        let left = phase.end - t;
+        if !(left.is_finite() && left < ramp) {
+            return ud;
+        }
+        let next = self.gait.mode_at(phase.end);
+        // Only lift-offs: the next stance set inside the current one, and smaller.
+        if next.0 & !mode.0 != 0 || next == mode || next.0 == 0 {
+            return ud;
+        }
+        let s = (1.0 - left / ramp).clamp(0.0, 1.0);
+        let w = s * s * (3.0 - 2.0 * s);
+        ud * (1.0 - w) + self.core.gravity_compensating_input(next) * w
     }
 
     /// The swing target `c(t)` (normal foot velocity) of `leg`, 0 when it is in contact.
@@ -998,22 +1032,22 @@ impl SwitchedSystem<24, 24> for Hyq {
         self.flow_impl(&pt, Some(&sec), value, Some((a, b)));
     }
 
-    fn running_cost(&self, mode: Mode, _t: f64, x: &SVector<f64, 24>, u: &SVector<f64, 24>) -> f64 {
+    fn running_cost(&self, mode: Mode, t: f64, x: &SVector<f64, 24>, u: &SVector<f64, 24>) -> f64 {
         let ex = x - self.goal;
-        let eu = u - self.core.gravity_compensating_input(mode);
+        let eu = u - self.desired_input(mode, t);
         self.cost_impl(&self.core.q_diag, &ex, None) + self.cost_impl(&self.core.r_diag, &eu, None)
     }
 
     fn running_cost_quadratic(
         &self,
         mode: Mode,
-        _t: f64,
+        t: f64,
         x: &SVector<f64, 24>,
         u: &SVector<f64, 24>,
         out: &mut CostQuadratic<24, 24>,
     ) {
         let ex = x - self.goal;
-        let eu = u - self.core.gravity_compensating_input(mode);
+        let eu = u - self.desired_input(mode, t);
         let CostQuadratic {
             value,
             dx,
@@ -1217,6 +1251,41 @@ mod tests {
         for (block, err) in rep.blocks() {
             assert!(err <= 1e-6, "block {block}: {err:e}\n{rep}");
         }
+    }
+
+    #[test]
+    fn the_load_ramp_unloads_the_feet_that_lift_next() {
+        let gait = GaitSchedule::periodic(Gait::stance(), 0.0)
+            .and_then(|g| g.then(0.4, Gait::trot()))
+            .unwrap();
+        let hyq = Hyq::with_settings(HyqSettings {
+            stance_load_ramp: 0.3,
+            ..HyqSettings::default()
+        })
+        .unwrap()
+        .with_gait_schedule(gait);
+        let quarter = hyq.mass() * 9.81 / 4.0;
+        let all = Mode(15);
+        // Before the ramp: a quarter each; near lift-off: RF (leg 1) nearly unloaded, LF
+        // nearly at half; the total stays the weight.
+        assert!((hyq.desired_input(all, 0.05)[2] - quarter).abs() < 1e-9);
+        let u = hyq.desired_input(all, 0.399);
+        assert!(
+            u[5] < 0.01 * quarter && u[2] > 1.98 * quarter,
+            "{} {}",
+            u[5],
+            u[2]
+        );
+        let total: f64 = (0..4).map(|i| u[3 * i + 2]).sum();
+        assert!((total - 4.0 * quarter).abs() < 1e-9);
+        // Between the trot's phases (a touch-down as well), no ramp.
+        let trot = hyq.desired_input(Mode(9), 0.75);
+        assert_eq!(trot, hyq.gravity_compensating_input(Mode(9)));
+        // The cost's gradient follows the desired input.
+        let mut q = CostQuadratic::default();
+        let x = hyq.standing_state();
+        hyq.running_cost_quadratic(all, 0.399, &x, &u, &mut q);
+        assert!(q.du.norm() < 1e-12);
     }
 
     #[test]
