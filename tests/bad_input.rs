@@ -870,3 +870,33 @@ fn an_infeasible_limit_is_not_a_quiet_ok() {
         Ok((status, max_u, cost)) => panic!("Ok({status:?}), max |u| {max_u}, cost {cost}"),
     }
 }
+
+#[test]
+#[ignore = "solver bug: slow failure, 2 iterations from the standing state pitched by 0.3 rad \
+            under the pace take 113 s (then Stalled); issue 12 traces it to diverging \
+            line-search candidates integrated up to max_steps per segment"]
+fn hyq_from_a_pitched_state_returns_within_seconds() {
+    use ocs::models::legged::Hyq;
+    let r = guarded(Duration::from_secs(5), || {
+        let gait = GaitSchedule::periodic(Gait::pace(), 0.0).unwrap();
+        let hyq = Hyq::default().with_gait_schedule(gait);
+        let problem = hyq.problem(0.0, 1.2).unwrap();
+        let mut x0 = hyq.standing_state();
+        x0[1] += 0.3; // pitch [rad]
+        let operating = |_t: f64, mode: Mode| hyq.gravity_compensating_input(mode);
+        let settings = SlqSettings {
+            max_iterations: 2,
+            threads: 1,
+            ..SlqSettings::default()
+        };
+        let mut solver = Slq::new(settings).unwrap();
+        let start = std::time::Instant::now();
+        let r = solver
+            .solve_from(&problem, 0.0, &x0, ocs::Start::Operating(&operating))
+            .map(|s| s.status)
+            .map_err(|e| e.to_string());
+        (r, start.elapsed())
+    });
+    // Ok or Err, but within seconds (the thread of a case that hangs is left behind).
+    assert!(r.is_ok(), "{}", r.unwrap_err());
+}
