@@ -44,6 +44,14 @@ pub enum IntegratorError {
         /// Time of the non-finite state.
         t: f64,
     },
+    /// The integrator's settings are invalid (e.g. a zero or negative fixed step).
+    #[error("invalid integrator setting `{field}`: {reason}")]
+    InvalidSettings {
+        /// The field.
+        field: &'static str,
+        /// What it must be.
+        reason: &'static str,
+    },
 }
 
 /// Integration method.
@@ -233,7 +241,18 @@ pub struct Integrator<Y: OdeState> {
 }
 
 impl<Y: OdeState> Integrator<Y> {
-    /// An integrator for states shaped like `template`.
+    /// An integrator for states shaped like `template`, refusing invalid settings (a zero,
+    /// negative or non-finite step or tolerance, no steps allowed).
+    pub fn try_new(settings: IntegratorSettings, template: &Y) -> Result<Self, IntegratorError> {
+        match settings.invalid_field() {
+            Some((field, reason)) => Err(IntegratorError::InvalidSettings { field, reason }),
+            None => Ok(Self::new(settings, template)),
+        }
+    }
+
+    /// An integrator for states shaped like `template`. Settings are not checked here (the
+    /// solver validates its settings first; see [`try_new`](Self::try_new)): with invalid
+    /// ones every integration returns [`IntegratorError::InvalidSettings`].
     pub fn new(settings: IntegratorSettings, template: &Y) -> Self {
         Self {
             settings,
@@ -277,6 +296,7 @@ impl<Y: OdeState> Integrator<Y> {
         C: FnMut(f64, &Y) -> Result<(), E>,
     {
         let mut stats = IntegrationStats::default();
+        self.check_settings()?;
         let span = t1 - t0;
         if span == 0.0 {
             return Ok(stats);
@@ -316,6 +336,7 @@ impl<Y: OdeState> Integrator<Y> {
         C: FnMut(Step<'_, Y>) -> Result<(), E>,
     {
         let mut stats = IntegrationStats::default();
+        self.check_settings()?;
         if t1 == t0 {
             return Ok(stats);
         }
@@ -333,7 +354,15 @@ impl<Y: OdeState> Integrator<Y> {
                 rhs(t0, y, &mut prev_f)?;
                 stats.evaluations += 1;
                 let span = t1 - t0;
-                let n = (span.abs() / self.settings.fixed_step).ceil().max(1.0) as usize;
+                let n = (span.abs() / self.settings.fixed_step).ceil().max(1.0);
+                if n > self.settings.max_steps as f64 {
+                    return Err(IntegratorError::TooManySteps {
+                        t: t0,
+                        steps: self.settings.max_steps,
+                    }
+                    .into());
+                }
+                let n = n as usize;
                 for i in 0..n {
                     let ta = t0 + span * i as f64 / n as f64;
                     let tb = if i + 1 == n {
@@ -361,6 +390,13 @@ impl<Y: OdeState> Integrator<Y> {
         Ok(stats)
     }
 
+    fn check_settings(&self) -> Result<(), IntegratorError> {
+        match self.settings.invalid_field() {
+            Some((field, reason)) => Err(IntegratorError::InvalidSettings { field, reason }),
+            None => Ok(()),
+        }
+    }
+
     fn fixed<E, F, C>(
         &mut self,
         rhs: &mut F,
@@ -376,14 +412,15 @@ impl<Y: OdeState> Integrator<Y> {
         C: FnMut(f64, &Y) -> Result<(), E>,
     {
         let span = t1 - t0;
-        let n = (span.abs() / self.settings.fixed_step).ceil().max(1.0) as usize;
-        if n > self.settings.max_steps {
+        let n = (span.abs() / self.settings.fixed_step).ceil().max(1.0);
+        if n > self.settings.max_steps as f64 {
             return Err(IntegratorError::TooManySteps {
                 t: t0,
                 steps: self.settings.max_steps,
             }
             .into());
         }
+        let n = n as usize;
         let h = span / n as f64;
         for i in 0..n {
             let t = t0 + h * i as f64;
@@ -662,5 +699,76 @@ mod tests {
         })
         .unwrap_err();
         assert!(matches!(e, IntegratorError::NonFiniteState { .. }), "{e:?}");
+    }
+
+    #[test]
+    fn refuses_a_zero_or_negative_fixed_step_and_bounds_the_dense_rk4_branch() {
+        let y = vector![1.0];
+        for step in [0.0, -0.01, f64::NAN] {
+            let s = IntegratorSettings {
+                method: Method::Rk4,
+                fixed_step: step,
+                ..Default::default()
+            };
+            let e = Integrator::try_new(s.clone(), &y).unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    IntegratorError::InvalidSettings {
+                        field: "fixed_step",
+                        ..
+                    }
+                ),
+                "{e:?}"
+            );
+            // Built unchecked, it refuses to integrate (dense or not) instead of misbehaving.
+            let mut integ = Integrator::new(s, &y);
+            let mut yy = y;
+            let mut rhs = |_: f64, _: &SVector<f64, 1>, dy: &mut SVector<f64, 1>| {
+                *dy = vector![1.0];
+                Ok::<(), IntegratorError>(())
+            };
+            let e = integ
+                .integrate_dense(&mut rhs, 0.0, &mut yy, 1.0, |_| Ok(()))
+                .unwrap_err();
+            assert!(
+                matches!(e, IntegratorError::InvalidSettings { .. }),
+                "{e:?}"
+            );
+            let e = integ
+                .integrate(&mut rhs, 0.0, &mut yy, 1.0, |_, _| Ok(()))
+                .unwrap_err();
+            assert!(
+                matches!(e, IntegratorError::InvalidSettings { .. }),
+                "{e:?}"
+            );
+        }
+        // A tiny fixed step in the dense branch stops at max_steps instead of running 10¹².
+        let s = IntegratorSettings {
+            method: Method::Rk4,
+            fixed_step: 1e-12,
+            max_steps: 1000,
+            ..Default::default()
+        };
+        let mut integ = Integrator::try_new(s, &y).unwrap();
+        let mut yy = y;
+        let mut rhs = |_: f64, _: &SVector<f64, 1>, dy: &mut SVector<f64, 1>| {
+            *dy = vector![1.0];
+            Ok::<(), IntegratorError>(())
+        };
+        let e = integ
+            .integrate_dense(&mut rhs, 0.0, &mut yy, 1.0, |_| Ok(()))
+            .unwrap_err();
+        assert!(
+            matches!(e, IntegratorError::TooManySteps { steps: 1000, .. }),
+            "{e:?}"
+        );
+        let e = integ
+            .integrate(&mut rhs, 0.0, &mut yy, 1.0, |_, _| Ok(()))
+            .unwrap_err();
+        assert!(
+            matches!(e, IntegratorError::TooManySteps { steps: 1000, .. }),
+            "{e:?}"
+        );
     }
 }

@@ -23,8 +23,8 @@ pub(crate) mod rollout;
 mod settings;
 
 pub use settings::{
-    BackwardPass, HessianApproximation, InequalityMethod, LineSearchSettings, PartitionSettings,
-    SettingsError, SlqSettings, StateConstraintMethod,
+    BackwardForm, BackwardPass, HessianApproximation, InequalityMethod, LineSearchSettings,
+    PartitionSettings, SettingsError, SlqSettings, StateConstraintMethod,
 };
 
 use crate::integrate::{IntegrationStats, Integrator, IntegratorError};
@@ -232,6 +232,9 @@ pub struct IterationLog {
     pub riccati_ms: f64,
     /// Line search [ms].
     pub line_search_ms: f64,
+    /// Whether the line search stopped at `line_search.max_rollouts` with step lengths left
+    /// untried (a bounded iteration cost for the MPC).
+    pub line_search_capped: bool,
 }
 
 /// The result of a solve.
@@ -764,6 +767,7 @@ where
             search.best_merit = search.best_merit.min(again.best_merit);
             search.projected |= again.projected;
             search.timed_out = again.timed_out;
+            search.capped |= again.capped;
         }
         let line_search_ms = clock.elapsed().as_secs_f64() * 1e3;
         for p in &ws.partitions {
@@ -811,6 +815,7 @@ where
             backward_ms: dir.backward_ms,
             riccati_ms: dir.riccati_ms,
             line_search_ms,
+            line_search_capped: search.capped,
         });
         forward_ms = s.seconds * 1e3;
         forward_steps = s.stats.accepted;
@@ -1081,6 +1086,8 @@ struct Search {
     projected: bool,
     /// Whether the time limit cut the search short.
     timed_out: bool,
+    /// Whether `line_search.max_rollouts` cut it short.
+    capped: bool,
 }
 
 /// Rolls out step candidates α = α_max, α_max/2, … in parallel batches and picks the one of
@@ -1116,6 +1123,7 @@ where
         best_merit: f64::INFINITY,
         projected: false,
         timed_out: false,
+        capped: false,
     };
     let mut first = 0;
     while first < n_alpha && out.chosen.is_none() {
@@ -1123,7 +1131,14 @@ where
             out.timed_out = true;
             break;
         }
-        let count = batch.min(n_alpha - first);
+        let left = ls
+            .max_rollouts
+            .map_or(usize::MAX, |m| m.saturating_sub(out.rollouts));
+        if left == 0 {
+            out.capped = true;
+            break;
+        }
+        let count = batch.min(n_alpha - first).min(left);
         let update = &ws.update[..n];
         let times = &ws.nominal.traj.times[..n];
         ws.candidates[..count]

@@ -100,8 +100,20 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
     pub fn project(&mut self, lq: &LqPoint<NX, NU>, rho: f64) -> Result<(), ProjectionFailure> {
         let cost = &lq.cost;
         let r_mat = (cost.duu + cost.duu.transpose()) * 0.5;
-        let chol = r_mat.cholesky().ok_or(ProjectionFailure::InputCost)?;
-        let r_inv = chol.inverse();
+        // A diagonal R (HyQ's, the cartpole's) is inverted entry by entry; products with it
+        // are row or column scalings.
+        let diagonal = (0..NU).all(|j| (0..NU).all(|i| i == j || r_mat[(i, j)] == 0.0));
+        let r_inv = if diagonal {
+            if !(0..NU).all(|i| r_mat[(i, i)] > 0.0 && r_mat[(i, i)].is_finite()) {
+                return Err(ProjectionFailure::InputCost);
+            }
+            SMatrix::<f64, NU, NU>::from_diagonal(&r_mat.diagonal().map(|v| 1.0 / v))
+        } else {
+            r_mat
+                .cholesky()
+                .ok_or(ProjectionFailure::InputCost)?
+                .inverse()
+        };
         let a = &lq.flow.a;
         let b = &lq.flow.b;
         let p = &cost.dxu;
@@ -123,7 +135,15 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
             let eq = &lq.state_input_eq;
             // Rows ≥ nc of D are zero; pad DR⁻¹Dᵀ with identity there so one fixed-size
             // factorisation serves every count (the padding leaves D† unchanged).
-            let d_rinv = eq.d * r_inv;
+            let d_rinv = if diagonal {
+                let mut m = eq.d;
+                for j in 0..NU {
+                    m.column_mut(j).scale_mut(r_inv[(j, j)]);
+                }
+                m
+            } else {
+                eq.d * r_inv
+            };
             let mut drd = d_rinv * eq.d.transpose();
             for i in nc..NU {
                 drd[(i, i)] = 1.0;
@@ -139,16 +159,27 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
             if lo.is_nan() || lo * lo <= RANK_TOLERANCE * hi * hi {
                 return Err(ProjectionFailure::Constraints);
             }
-            let drd_inv = drd_chol.inverse();
-            let d_dag = d_rinv.transpose() * drd_inv;
+            // D† = R⁻¹Dᵀ(DR⁻¹Dᵀ)⁻¹ = ((DR⁻¹Dᵀ)⁻¹ DR⁻¹)ᵀ, by the factorisation's solve.
+            let d_dag = drd_chol.solve(&d_rinv).transpose();
             self.c = d_dag * eq.c;
             self.e = d_dag * eq.e;
             self.w = r_inv - d_dag * d_rinv;
             self.w = (self.w + self.w.transpose()) * 0.5;
             self.a = a - b * self.c;
-            let pc = p * self.c;
-            let rc = r_mat * self.c;
-            self.q = cost.dxx + self.c.tr_mul(&rc) - pc - pc.transpose();
+            let rc = if diagonal {
+                let mut m = self.c;
+                for i in 0..NU {
+                    m.row_mut(i).scale_mut(r_mat[(i, i)]);
+                }
+                m
+            } else {
+                r_mat * self.c
+            };
+            self.q = cost.dxx + self.c.tr_mul(&rc);
+            if p.iter().any(|&v| v != 0.0) {
+                let pc = p * self.c;
+                self.q -= pc + pc.transpose();
+            }
             self.qv = cost.dx - self.c.tr_mul(&cost.du);
             let re = r_mat * self.e;
             self.cre = self.c.tr_mul(&re);
@@ -325,5 +356,205 @@ impl<const NX: usize, const NU: usize> ControllerUpdate<NX, NU> {
     #[inline]
     pub fn set_feedforward(&mut self, x: &SVector<f64, NX>, u: &SVector<f64, NU>) {
         self.ff = u + self.le - self.gain * x;
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    //! The kernels against the paper's formulas computed densely and independently (explicit
+    //! inverses of dynamic matrices, `D† = R⁻¹Dᵀ(DR⁻¹Dᵀ)⁻¹` and `R̃ = (I − D̃)ᵀR(I − D̃)` as
+    //! printed), on seeded random data.
+    use super::*;
+    use nalgebra::DMatrix;
+
+    /// A tiny seeded generator (splitmix64), uniform in [−1, 1).
+    pub(crate) struct Rng(pub u64);
+    impl Rng {
+        pub(crate) fn next(&mut self) -> f64 {
+            self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            z ^= z >> 31;
+            (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        }
+        pub(crate) fn mat<const R: usize, const C: usize>(&mut self, k: f64) -> SMatrix<f64, R, C> {
+            SMatrix::from_fn(|_, _| k * self.next())
+        }
+    }
+
+    /// A random LQ point with `nc` state-input equalities and `R`, `Q` positive definite.
+    pub(crate) fn random_point<const NX: usize, const NU: usize>(
+        rng: &mut Rng,
+        nc: usize,
+    ) -> LqPoint<NX, NU> {
+        let mut lq = LqPoint::<NX, NU>::new(0);
+        lq.flow.a = rng.mat(1.0);
+        lq.flow.b = rng.mat(1.0);
+        let r: SMatrix<f64, NU, NU> = rng.mat(1.0);
+        lq.cost.duu = r * r.transpose() + SMatrix::identity() * 0.5;
+        let q: SMatrix<f64, NX, NX> = rng.mat(1.0);
+        lq.cost.dxx = q * q.transpose();
+        lq.cost.dxu = rng.mat(0.3);
+        lq.cost.dx = rng.mat(1.0);
+        lq.cost.du = rng.mat(1.0);
+        lq.state_input_eq.count = nc;
+        for i in 0..nc {
+            for j in 0..NX {
+                lq.state_input_eq.c[(i, j)] = rng.next();
+            }
+            for j in 0..NU {
+                lq.state_input_eq.d[(i, j)] = rng.next() + if i == j { 2.0 } else { 0.0 };
+            }
+            lq.state_input_eq.e[i] = rng.next();
+        }
+        lq
+    }
+
+    pub(crate) fn random_state<const NX: usize>(rng: &mut Rng) -> RiccatiState<NX> {
+        let s: SMatrix<f64, NX, NX> = rng.mat(1.0);
+        RiccatiState {
+            s_mat: s * s.transpose(),
+            s: rng.mat(1.0),
+            se: rng.mat(1.0),
+            s0: rng.next(),
+        }
+    }
+
+    fn dense<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> DMatrix<f64> {
+        DMatrix::from_fn(R, C, |i, j| m[(i, j)])
+    }
+
+    fn close(a: &DMatrix<f64>, b: &DMatrix<f64>, tol: f64, what: &str) {
+        let scale = b.abs().max().max(1.0);
+        let err = (a - b).abs().max();
+        assert!(
+            err <= tol * scale,
+            "{what}: error {err:e} (scale {scale:e})"
+        );
+    }
+
+    fn identities_hold<const NX: usize, const NU: usize>(nc: usize, seed: u64) {
+        let mut rng = Rng(seed);
+        let mut lq = random_point::<NX, NU>(&mut rng, nc);
+        if seed.is_multiple_of(3) {
+            lq.cost.duu = SMatrix::from_diagonal(&lq.cost.duu.diagonal());
+        }
+        let mut p = ProjectedLq::<NX, NU>::default();
+        p.project(&lq, 0.0).unwrap();
+        let r = lq.cost.duu;
+        // W symmetric.
+        assert!((p.w - p.w.transpose()).abs().max() <= 1e-12 * p.w.abs().max());
+        // I − D̃ = W R; R̃ = (I − D̃)ᵀR(I − D̃) = R(I − D̃); D W = 0; W R W = W.
+        let proj = p.w * r;
+        let r_tilde = proj.transpose() * r * proj;
+        let lhs = dense(&r_tilde);
+        close(&lhs, &dense(&(r * proj)), 1e-10, "R̃ = R(I − D̃)");
+        let dw = lq.state_input_eq.d * p.w;
+        close(
+            &DMatrix::from_fn(nc, NU, |i, j| dw[(i, j)]),
+            &DMatrix::zeros(nc, NU),
+            1e-10,
+            "D W = 0",
+        );
+        close(&dense(&(p.w * r * p.w)), &dense(&p.w), 1e-10, "W R W = W");
+        // The projected input satisfies the linearised constraints: D(−C̃δx − ẽ) = −(Cδx + e).
+        let dc = lq.state_input_eq.d * p.c;
+        let de = lq.state_input_eq.d * p.e;
+        for i in 0..nc {
+            for j in 0..NX {
+                assert!((dc[(i, j)] - lq.state_input_eq.c[(i, j)]).abs() < 1e-10);
+            }
+            assert!((de[i] - lq.state_input_eq.e[i]).abs() < 1e-10);
+        }
+    }
+
+    #[test]
+    fn projection_identities_hold() {
+        for seed in 0..20 {
+            identities_hold::<6, 4>(seed as usize % 4, seed);
+            identities_hold::<24, 24>(14, 100 + seed);
+        }
+        identities_hold::<24, 24>(0, 7);
+        identities_hold::<24, 24>(24 - 1, 8);
+    }
+
+    /// `riccati_rhs` against the paper's lines 11–26 computed densely from the unprojected data.
+    fn rhs_matches_dense<const NX: usize, const NU: usize>(nc: usize, seed: u64, bias: bool) {
+        let mut rng = Rng(seed);
+        let mut lq = random_point::<NX, NU>(&mut rng, nc);
+        if seed.is_multiple_of(3) {
+            // A diagonal R and no cross term: the projection's fast paths.
+            lq.cost.duu = SMatrix::from_diagonal(&lq.cost.duu.diagonal());
+            lq.cost.dxu.fill(0.0);
+        }
+        let y = random_state::<NX>(&mut rng);
+        let mut p = ProjectedLq::<NX, NU>::default();
+        p.project(&lq, 0.0).unwrap();
+        let d: SVector<f64, NX> = if bias { rng.mat(1.0) } else { SVector::zeros() };
+        p.bias = d;
+        let mut dy = RiccatiState::default();
+        riccati_rhs(&p, &y, &mut dy);
+
+        let (a, b) = (dense(&lq.flow.a), dense(&lq.flow.b));
+        let (q, r, pm) = (
+            dense(&lq.cost.dxx),
+            dense(&lq.cost.duu),
+            dense(&lq.cost.dxu),
+        );
+        let (qv, rv) = (dense(&lq.cost.dx), dense(&lq.cost.du));
+        let eq = &lq.state_input_eq;
+        let dd = DMatrix::from_fn(nc, NU, |i, j| eq.d[(i, j)]);
+        let cc = DMatrix::from_fn(nc, NX, |i, j| eq.c[(i, j)]);
+        let ee = DMatrix::from_fn(nc, 1, |i, _| eq.e[i]);
+        let r_inv = r.clone().try_inverse().unwrap();
+        let d_dag = if nc > 0 {
+            &r_inv * dd.transpose() * (&dd * &r_inv * dd.transpose()).try_inverse().unwrap()
+        } else {
+            DMatrix::zeros(NU, 0)
+        };
+        let c_t = &d_dag * &cc;
+        let d_t = &d_dag * &dd;
+        let e_t = &d_dag * &ee;
+        let a_t = &a - &b * &c_t;
+        let q_t = &q + c_t.transpose() * &r * &c_t - &pm * &c_t - (&pm * &c_t).transpose();
+        let qv_t = &qv - c_t.transpose() * &rv;
+        let i_d = DMatrix::identity(NU, NU) - &d_t;
+        let r_t = i_d.transpose() * &r * &i_d;
+        let (s_mat, s, se) = (dense(&y.s_mat), dense(&y.s), dense(&y.se));
+        let dv = dense(&d);
+        let l_t = &r_inv * (pm.transpose() + b.transpose() * &s_mat);
+        let minus_s_dot =
+            &q_t + a_t.transpose() * &s_mat + &s_mat * &a_t - l_t.transpose() * &r_t * &l_t;
+        let minus_sv_dot = a_t.transpose() * &s
+            - l_t.transpose() * &r_t * &r_inv * (&rv + b.transpose() * &s)
+            + &qv_t
+            + &s_mat * &dv;
+        let minus_se_dot = a_t.transpose() * &se
+            - l_t.transpose() * &r_t * &r_inv * b.transpose() * &se
+            + (&c_t - &l_t).transpose() * &r * &e_t;
+        close(&dense(&dy.s_mat), &(-minus_s_dot), 1e-9, "dS/dt");
+        close(&dense(&dy.s), &(-minus_sv_dot), 1e-9, "ds/dt");
+        close(&dense(&dy.se), &(-minus_se_dot), 1e-9, "dse/dt");
+        // s₀ without the nominal cost: ½ mᵀWm − ½ ẽᵀRẽ + ẽᵀm − (𝐬 + 𝐬ₑ)ᵀd, W = R⁻¹R̃R⁻¹.
+        let m = &rv + b.transpose() * (&s + &se);
+        let w = &r_inv * &r_t * &r_inv;
+        let s0_dot = 0.5 * (m.transpose() * &w * &m)[0] - 0.5 * (e_t.transpose() * &r * &e_t)[0]
+            + (e_t.transpose() * &m)[0]
+            - ((&s + &se).transpose() * &dv)[0];
+        assert!(
+            (dy.s0 - s0_dot).abs() <= 1e-9 * s0_dot.abs().max(1.0),
+            "ds0/dt {} vs {s0_dot}",
+            dy.s0
+        );
+    }
+
+    #[test]
+    fn riccati_rhs_matches_the_dense_unprojected_formula() {
+        for seed in 0..10 {
+            rhs_matches_dense::<6, 4>(seed as usize % 4, seed, seed % 2 == 0);
+            rhs_matches_dense::<24, 24>(14, 50 + seed, seed % 2 == 1);
+        }
+        rhs_matches_dense::<24, 24>(0, 99, true);
     }
 }

@@ -112,6 +112,21 @@ pub enum HessianApproximation {
     Hamiltonian,
 }
 
+/// How the Riccati-like equations are solved on the time grid (in either [`BackwardPass`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackwardForm {
+    /// Integrated in continuous time by the `backward` integrator (adaptive Dormand–Prince by
+    /// default), the LQ data linear in time inside each grid segment.
+    #[default]
+    Adaptive,
+    /// One stiff-stable step per grid segment (a Strang splitting whose stiff, control part is
+    /// solved exactly, the discrete Riccati map `S(I + hES)⁻¹`): second-order accurate in the
+    /// grid spacing, so it converges to `Adaptive` as the grid is refined, at about a sixth of
+    /// its cost on HyQ. The `backward` integrator settings are not used.
+    Discrete,
+}
+
 /// How the backward pass runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -175,6 +190,11 @@ pub struct LineSearchSettings {
     /// a setting and not the thread count so that results never depend on the threads.
     /// Default 2.
     pub batch: usize,
+    /// Most candidates rolled out per line search (the sequential retry after a partitioned
+    /// pass has its own): a bounded cost per iteration for the MPC. A search that stops here
+    /// with step lengths left untried is logged (`IterationLog::line_search_capped`) and
+    /// counts as one that found no step. Default none (every step length down to `min_step`).
+    pub max_rollouts: Option<usize>,
 }
 
 impl Default for LineSearchSettings {
@@ -184,6 +204,7 @@ impl Default for LineSearchSettings {
             min_step: 1.0 / 1024.0,
             armijo: 1e-4,
             batch: 2,
+            max_rollouts: None,
         }
     }
 }
@@ -239,6 +260,9 @@ pub struct SlqSettings {
     /// between line-search batches; when it runs out the solve ends with `Status::MaxTime`
     /// and the last accepted iterate. Default none.
     pub time_limit: Option<f64>,
+    /// Continuous (adaptive) or discrete solution of the Riccati-like equations. Default
+    /// adaptive.
+    pub backward_form: BackwardForm,
 }
 
 impl Default for SlqSettings {
@@ -265,6 +289,7 @@ impl Default for SlqSettings {
             line_search: LineSearchSettings::default(),
             threads: 0,
             time_limit: None,
+            backward_form: BackwardForm::Adaptive,
         }
     }
 }
@@ -415,6 +440,9 @@ impl SlqSettings {
         }
         if !(1..=64).contains(&ls.batch) {
             return Err(invalid("line_search.batch", "must be in 1..=64"));
+        }
+        if ls.max_rollouts == Some(0) {
+            return Err(invalid("line_search.max_rollouts", "must be ≥ 1 (or none)"));
         }
         if !(ls.armijo.is_finite() && (0.0..1.0).contains(&ls.armijo)) {
             return Err(invalid("line_search.armijo", "must be in [0, 1)"));

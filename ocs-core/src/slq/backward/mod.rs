@@ -5,15 +5,18 @@
 //! - [`sequential`]: one sweep from the final time to the start with the adaptive integrator
 //!   (SLQ);
 //! - [`partitioned`]: FastSLQ's partitions integrated at the same time, each from the previous
-//!   value function at its end (section II-B).
+//!   value function at its end (section II-B);
+//! - [`discrete`]: instead of the adaptive integrator, one stiff-stable step per grid segment
+//!   (`SlqSettings::backward_form`), in either of the two above.
 //!
 //! [`backward_pass`] picks the form and completes `s₀` with the nominal cost-to-go; the
 //! controller update (lines 31–32) follows in the solver.
 
+pub(crate) mod discrete;
 pub(crate) mod partitioned;
 pub(crate) mod sequential;
 
-use super::{SlqSettings, SolverError, Workspace};
+use super::{BackwardForm, SlqSettings, SolverError, Workspace};
 use crate::integrate::IntegrationStats;
 use crate::problem::SwitchedSystem;
 use crate::slq::riccati::RiccatiState;
@@ -56,20 +59,35 @@ where
             &mut ws.partitions,
             &mut ws.value[..n],
             0,
+            settings.backward_form,
         )?
     } else {
-        backward_range(
-            sys,
-            traj,
-            &ws.proj[..n],
-            &mut ws.value[..n],
-            &mut ws.backward,
-            &mut ws.interp,
-            &mut ws.terminal,
-            0,
-            n - 1,
-            end,
-        )?
+        match settings.backward_form {
+            BackwardForm::Adaptive => backward_range(
+                sys,
+                traj,
+                &ws.proj[..n],
+                &mut ws.value[..n],
+                &mut ws.backward,
+                &mut ws.interp,
+                &mut ws.terminal,
+                0,
+                n - 1,
+                end,
+            )?,
+            // The sequential pass borrows the first partition's scratch (there is always one).
+            BackwardForm::Discrete => discrete::backward_range(
+                sys,
+                traj,
+                &ws.proj[..n],
+                &mut ws.value[..n],
+                &mut ws.partitions[0].discrete,
+                &mut ws.terminal,
+                0,
+                n - 1,
+                end,
+            )?,
+        }
     };
     let mismatch = if partitioned {
         fastslq::boundary_mismatch(&ws.partitions, &ws.value[..n])

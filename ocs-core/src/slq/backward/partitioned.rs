@@ -22,10 +22,12 @@
 //! several rollouts at once.
 
 use super::backward_range;
+use super::discrete::{self, DiscreteScratch};
 use crate::integrate::OdeState;
 use crate::integrate::{IntegrationStats, Integrator};
 use crate::problem::{ModeSchedule, SwitchedSystem, TerminalQuadratic};
 use crate::slq::riccati::{ProjectedLq, RiccatiState};
+use crate::slq::BackwardForm;
 use crate::slq::{PartitionSettings, SlqSettings, SolverError};
 use crate::trajectory::{Trajectory, ValueFunction};
 use nalgebra::SVector;
@@ -49,6 +51,8 @@ pub(crate) struct Partition<const NX: usize, const NU: usize> {
     /// Wall time of the partition's last backward integration [ms].
     pub ms: f64,
     error: Option<SolverError>,
+    /// The discrete pass's scratch (boxed: six `NX × NX` matrices).
+    pub discrete: Box<DiscreteScratch<NX>>,
 }
 
 impl<const NX: usize, const NU: usize> Partition<NX, NU> {
@@ -65,6 +69,7 @@ impl<const NX: usize, const NU: usize> Partition<NX, NU> {
             stats: IntegrationStats::default(),
             ms: 0.0,
             error: None,
+            discrete: Box::default(),
         }
     }
 }
@@ -222,11 +227,12 @@ pub(crate) fn run<Sys, const NX: usize, const NU: usize>(
     parts: &mut [Partition<NX, NU>],
     value: &mut [RiccatiState<NX>],
     offset: usize,
+    form: BackwardForm,
 ) -> Result<IntegrationStats, SolverError>
 where
     Sys: SwitchedSystem<NX, NU>,
 {
-    run_recursive(sys, traj, proj, parts, value, offset);
+    run_recursive(sys, traj, proj, parts, value, offset, form);
     let mut stats = IntegrationStats::default();
     for p in parts.iter_mut() {
         if let Some(e) = p.error.take() {
@@ -244,6 +250,7 @@ fn run_recursive<Sys, const NX: usize, const NU: usize>(
     parts: &mut [Partition<NX, NU>],
     value: &mut [RiccatiState<NX>],
     offset: usize,
+    form: BackwardForm,
 ) where
     Sys: SwitchedSystem<NX, NU>,
 {
@@ -256,9 +263,18 @@ fn run_recursive<Sys, const NX: usize, const NU: usize>(
             interp,
             term,
             end,
+            discrete,
             ..
         } = p;
-        match backward_range(sys, traj, proj, value, integ, interp, term, *lo, *hi, end) {
+        let result = match form {
+            BackwardForm::Adaptive => {
+                backward_range(sys, traj, proj, value, integ, interp, term, *lo, *hi, end)
+            }
+            BackwardForm::Discrete => {
+                discrete::backward_range(sys, traj, proj, value, discrete, term, *lo, *hi, end)
+            }
+        };
+        match result {
             Ok(stats) => {
                 p.stats = stats;
                 p.error = None;
@@ -273,8 +289,8 @@ fn run_recursive<Sys, const NX: usize, const NU: usize>(
     let (vl, vr) = value.split_at_mut(split);
     let (pl, pr) = parts.split_at_mut(mid);
     rayon::join(
-        || run_recursive(sys, traj, proj, pl, vl, offset),
-        || run_recursive(sys, traj, proj, pr, vr, offset + split),
+        || run_recursive(sys, traj, proj, pl, vl, offset, form),
+        || run_recursive(sys, traj, proj, pr, vr, offset + split, form),
     );
 }
 
