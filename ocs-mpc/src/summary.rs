@@ -8,9 +8,10 @@ use serde::Serialize;
 /// The figures of a run (`summary.json` of the examples).
 ///
 /// Conventions: roll and pitch are the base's ZYX Euler angles; "base height" is the CoM
-/// height `p_z`; the CoM speed is `‖v‖` (3-D); the rates come from the wall time of the calls
-/// (simulated clock: `1 / solve time`, what the solver could sustain; real time: the inverse
-/// intervals between successive calls).
+/// height `p_z`; the CoM speed is `‖v‖` (3-D); the MPC rate is `1 / mean period`, the period
+/// being the wall time per call (simulated clock: the solve time, what the solver could
+/// sustain; real time: the interval between successive calls), its spread
+/// `std(period) / mean(period)²`.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Summary {
     /// Simulated time covered \[s\].
@@ -23,7 +24,8 @@ pub struct Summary {
     pub mpc_hz_mean: f64,
     /// Standard deviation of the MPC rate \[Hz\].
     pub mpc_hz_std: f64,
-    /// Median solve time \[ms\].
+    /// Median solve time \[ms\] (calls in the loop: the first call, before the clock starts,
+    /// is left out of the times and rates).
     pub solve_ms_p50: f64,
     /// 99th percentile of the solve time \[ms\].
     pub solve_ms_p99: f64,
@@ -99,30 +101,41 @@ pub fn summarize(log: &RunLog, hyq: &Hyq, goal_xy: Vector2<f64>) -> Summary {
     let ok: Vec<_> = log.calls.iter().filter(|c| c.error.is_none()).collect();
     s.lqr_terminal_calls = ok.iter().filter(|c| c.lqr_terminal).count();
     s.partitioned_calls = ok.iter().filter(|c| c.partitioned).count();
-    let mut ms: Vec<f64> = ok.iter().map(|c| c.solve_ms).collect();
+    // The first call (more iterations, before the clock starts) is not a loop call.
+    let mut ms: Vec<f64> = ok
+        .iter()
+        .filter(|c| c.call > 0)
+        .map(|c| c.solve_ms)
+        .collect();
     ms.sort_by(f64::total_cmp);
     s.solve_ms_p50 = percentile(&ms, 0.5);
     s.solve_ms_p99 = percentile(&ms, 0.99);
-    // Rates: inverse intervals between call starts when the calls run back to back (real
-    // time, recognisable by starts closer than the solve times), else inverse solve times.
+    // Rates from periods: the intervals between successive call starts when the calls run
+    // back to back (real time, recognisable by intervals close to the solve times; the first
+    // call, before the clock started, is left out), else the solve times (what the solver
+    // could sustain). Mean rate 1 / mean period, its spread std(period) / mean(period)².
     let intervals: Vec<f64> = log
         .calls
+        .iter()
+        .skip(1)
+        .collect::<Vec<_>>()
         .windows(2)
         .map(|w| w[1].wall_start_s - w[0].wall_start_s)
         .filter(|d| *d > 0.0)
         .collect();
-    let back_to_back = !intervals.is_empty()
-        && intervals.iter().sum::<f64>() / intervals.len() as f64 * 1e3
-            < 1.5 * s.solve_ms_p50.max(1e-9);
-    let hz: Vec<f64> = if back_to_back {
-        intervals.iter().map(|d| 1.0 / d).collect()
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let back_to_back =
+        !intervals.is_empty() && mean(&intervals) * 1e3 < 1.5 * s.solve_ms_p50.max(1e-9);
+    let periods: Vec<f64> = if back_to_back {
+        intervals
     } else {
-        ms.iter().filter(|m| **m > 0.0).map(|m| 1e3 / m).collect()
+        ms.iter().filter(|m| **m > 0.0).map(|m| m * 1e-3).collect()
     };
-    if !hz.is_empty() {
-        let n = hz.len() as f64;
-        s.mpc_hz_mean = hz.iter().sum::<f64>() / n;
-        s.mpc_hz_std = (hz.iter().map(|h| (h - s.mpc_hz_mean).powi(2)).sum::<f64>() / n).sqrt();
+    if !periods.is_empty() {
+        let m = mean(&periods);
+        let var = periods.iter().map(|p| (p - m).powi(2)).sum::<f64>() / periods.len() as f64;
+        s.mpc_hz_mean = 1.0 / m;
+        s.mpc_hz_std = var.sqrt() / (m * m);
     }
     let Some(first) = log.steps.first() else {
         return s;
