@@ -200,6 +200,9 @@ pub struct Plan<const NX: usize, const NU: usize> {
     pub alpha: f64,
     /// Whether the last iteration's backward pass was partitioned (FastSLQ).
     pub partitioned: bool,
+    /// The downgrades the last iteration made (partitioned → sequential, Hamiltonian →
+    /// Gauss-Newton, no previous value function), from the solver's iteration log.
+    pub fallbacks: ocs_core::Fallbacks,
     /// Wall time of the call \[ms\].
     pub solve_ms: f64,
     /// Whether the LQR terminal value was in the problem (false: the model's terminal cost
@@ -284,6 +287,21 @@ where
     /// The settings.
     pub fn settings(&self) -> &MpcSettings {
         &self.settings
+    }
+
+    /// Replaces the settings between calls, validated first, without rebuilding the solver
+    /// (its pool is rebuilt only if `threads` changes) or losing the last plan. A change of
+    /// `modes_ahead` takes effect at the next call; one of `terminal` at the next appended mode.
+    pub fn update_settings(&mut self, settings: MpcSettings) -> Result<(), MpcError> {
+        settings.validate()?;
+        self.solver
+            .update_settings(settings.solver_settings(!self.warm_settings))
+            .map_err(|source| MpcError::Solver {
+                t: f64::NAN,
+                source,
+            })?;
+        self.settings = settings;
+        Ok(())
     }
 
     /// The model (e.g. to read its goal).
@@ -444,6 +462,7 @@ where
             iterations: sol.iterations.len(),
             alpha: last_it.alpha,
             partitioned: last_it.partitioned,
+            fallbacks: last_it.fallbacks,
             solve_ms: clock.elapsed().as_secs_f64() * 1e3,
             lqr_terminal,
         };
@@ -599,6 +618,47 @@ mod tests {
         )
         .unwrap();
         assert!((three.horizon_end(0.5) - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_missed_deadline_and_a_bad_measurement_leave_the_last_plan() {
+        let hyq = Hyq::default();
+        let x0 = hyq.standing_state();
+        let mut mpc = Mpc::new(
+            hyq,
+            MpcSettings {
+                threads: 1,
+                initial_iterations: 2,
+                ..MpcSettings::default()
+            },
+        )
+        .unwrap();
+        let plan = mpc.advance(0.0, &x0).unwrap();
+        let mut bad = x0;
+        bad[4] = f64::NAN;
+        assert!(matches!(
+            mpc.advance(0.01, &bad),
+            Err(MpcError::NonFiniteMeasurement { .. })
+        ));
+        assert!(matches!(
+            mpc.advance(f64::INFINITY, &x0),
+            Err(MpcError::NonFiniteMeasurement { .. })
+        ));
+        // A budget no solve can meet: the solver stops at its time limit and the call is
+        // discarded as late.
+        let mut late = mpc.settings().clone();
+        late.deadline_s = Some(1e-9);
+        mpc.update_settings(late).unwrap();
+        assert!(mpc
+            .update_settings(MpcSettings {
+                modes_ahead: 0,
+                ..MpcSettings::default()
+            })
+            .is_err());
+        let e = mpc.advance(0.02, &x0).unwrap_err();
+        assert_eq!(e.kind(), "deadline_missed", "{e}");
+        assert!(Arc::ptr_eq(mpc.last_plan().unwrap(), &plan));
+        assert_eq!(mpc.calls(), 4);
     }
 
     #[test]

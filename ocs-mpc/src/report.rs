@@ -176,12 +176,12 @@ fn write_csv(dir: &Path, log: &RunLog, hyq: &Hyq) -> Result<(), ReportError> {
         let _ = writeln!(feet, "{},{},{}", st.t, st.mode.0, join(&flat));
     }
     let mut mpc = String::from(
-        "call,t,tf,solve_ms,status,iterations,cost,alpha,partitioned,lqr_terminal,error\n",
+        "call,t,tf,solve_ms,status,iterations,cost,alpha,partitioned,lqr_terminal,fallback_partitioned_to_sequential,fallback_no_previous_value,fallback_hamiltonian_to_gauss_newton,error\n",
     );
     for c in &log.calls {
         let _ = writeln!(
             mpc,
-            "{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             c.call,
             c.t,
             c.tf,
@@ -192,6 +192,9 @@ fn write_csv(dir: &Path, log: &RunLog, hyq: &Hyq) -> Result<(), ReportError> {
             c.alpha,
             c.partitioned,
             c.lqr_terminal,
+            c.fallbacks.partitioned_to_sequential,
+            c.fallbacks.no_previous_value,
+            c.fallbacks.hamiltonian_to_gauss_newton,
             c.error.as_ref().map_or(String::new(), |e| format!(
                 "\"{}\"",
                 e.to_string().replace('"', "'")

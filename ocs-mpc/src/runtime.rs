@@ -89,6 +89,8 @@ pub struct CallLog {
     pub partitioned: bool,
     /// The LQR terminal value was in the problem.
     pub lqr_terminal: bool,
+    /// The solver's downgrades in the last iteration.
+    pub fallbacks: ocs_core::Fallbacks,
     /// The failure, if the call failed.
     pub error: Option<MpcError>,
 }
@@ -160,6 +162,7 @@ fn call_log(
             alpha: p.alpha,
             partitioned: p.partitioned,
             lqr_terminal: p.lqr_terminal,
+            fallbacks: p.fallbacks,
             error: None,
         },
         Err(e) => CallLog {
@@ -174,6 +177,7 @@ fn call_log(
             alpha: 0.0,
             partitioned: false,
             lqr_terminal: false,
+            fallbacks: ocs_core::Fallbacks::default(),
             error: Some(e.clone()),
         },
     }

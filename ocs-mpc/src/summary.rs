@@ -66,6 +66,8 @@ pub struct Summary {
     pub lqr_terminal_calls: usize,
     /// Successful calls whose last iteration ran a partitioned (FastSLQ) backward pass.
     pub partitioned_calls: usize,
+    /// Successful calls whose last iteration fell back from partitioned to sequential.
+    pub fallback_partitioned_to_sequential_calls: usize,
     /// Failed calls (any kind).
     pub mpc_failures: usize,
     /// Calls discarded for missing their deadline.
@@ -101,6 +103,10 @@ pub fn summarize(log: &RunLog, hyq: &Hyq, goal_xy: Vector2<f64>) -> Summary {
     let ok: Vec<_> = log.calls.iter().filter(|c| c.error.is_none()).collect();
     s.lqr_terminal_calls = ok.iter().filter(|c| c.lqr_terminal).count();
     s.partitioned_calls = ok.iter().filter(|c| c.partitioned).count();
+    s.fallback_partitioned_to_sequential_calls = ok
+        .iter()
+        .filter(|c| c.fallbacks.partitioned_to_sequential)
+        .count();
     // The first call (more iterations, before the clock starts) is not a loop call.
     let mut ms: Vec<f64> = ok
         .iter()
