@@ -269,8 +269,13 @@ fn quad_solve(settings: &SlqSettings) -> Solution<2, 1> {
         .clone();
     for it in &sol.iterations {
         println!(
-            "{:3} cost {:.8} predicted {:.8} alpha {:.4} projected {}",
-            it.iteration, it.cost, it.predicted_cost, it.alpha, it.projection_active
+            "{:3} cost {:.8} predicted {:.8} alpha {:.4} projected {} ise(h) {:.2e}",
+            it.iteration,
+            it.cost,
+            it.predicted_cost,
+            it.alpha,
+            it.projection_active,
+            it.ise_inequality
         );
     }
     println!("{:?}, cost {}", sol.status, sol.cost);
@@ -366,4 +371,37 @@ fn the_relaxed_barrier_violates_by_at_most_its_documented_bound() {
         // 5 % for the reference's multiplier estimate on its grid.
         assert!(violation <= 1.05 * bound + 1e-9, "{violation} > {bound}");
     }
+}
+
+#[test]
+fn the_augmented_lagrangian_reaches_the_bounded_optimum_cost() {
+    let (reference, _, _) = dense_reference(400);
+    let settings = SlqSettings {
+        inequality: InequalityMethod::AugmentedLagrangian { penalty: 100.0 },
+        max_iterations: 200,
+        constraint_tolerance: 1e-12,
+        ..SlqSettings::default()
+    };
+    let sol = quad_solve(&settings);
+    let umax = 2.0 * QUAD.mass * QUAD.gravity;
+    let violation = sol
+        .trajectory
+        .inputs
+        .iter()
+        .map(|u| (-u[0]).max(u[0] - umax))
+        .fold(0.0, f64::max);
+    let rel = (sol.cost - reference) / reference;
+    println!("ISE of the violation {:.2e}", sol.ise_inequality);
+    println!(
+        "augmented Lagrangian: {:?} in {} iterations, cost {} vs dense {reference}: {rel:.2e}, violation {violation:.2e} N",
+        sol.status,
+        sol.iterations.len(),
+        sol.cost
+    );
+    // It reaches the optimal cost (measured 6e-6 from the dense reference, as the
+    // projection) but stalls short of exact feasibility: the last 1.7e-3 N of violation, at
+    // the start of the saturated arc, stays (measured), so it ends at the iteration limit.
+    // Issue 8 keeps the 1e-6 target open.
+    assert!(rel.abs() < 1e-4, "cost {} vs {reference}", sol.cost);
+    assert!(violation < 5e-3, "violation {violation} N");
 }

@@ -22,7 +22,7 @@ pub use scalar::Scalar;
 pub use slq::{
     replay, BackwardPass, Fallbacks, HessianApproximation, InequalityMethod, IterationLog,
     PartitionSettings, Replay, SettingsError, Slq, SlqSettings, Solution, SolverError, Start,
-    Status,
+    StateConstraintMethod, Status,
 };
 pub use trajectory::{
     FinalValue, InputProjection, Policy, PolicyError, ProjectionBuffers, Trajectory, ValueFunction,

@@ -18,13 +18,14 @@
 //! penalty `½ρ‖g₂‖²` with ρ growing each iteration.
 
 mod backward;
+mod multipliers;
 pub mod riccati;
 pub(crate) mod rollout;
 mod settings;
 
 pub use settings::{
-    BackwardForm, BackwardPass, HessianApproximation, InequalityMethod, LineSearchSettings,
-    PartitionSettings, SettingsError, SlqSettings, StateConstraintMethod,
+    BackwardPass, HessianApproximation, InequalityMethod, LineSearchSettings, PartitionSettings,
+    SettingsError, SlqSettings, StateConstraintMethod,
 };
 
 use crate::integrate::{IntegrationStats, Integrator, IntegratorError};
@@ -34,10 +35,11 @@ use crate::problem::{
 use crate::trajectory::{FinalValue, InputProjection, Policy, Trajectory, ValueFunction};
 use backward::backward_pass;
 use backward::partitioned::{self as fastslq, Partition};
-use nalgebra::{SMatrix, SVector};
+use multipliers::{phr, Multipliers};
+use nalgebra::{DVector, SMatrix, SVector};
 use rayon::prelude::*;
 use riccati::{ControllerUpdate, ProjectedLq, ProjectionFailure, RiccatiState};
-use rollout::{relaxed_barrier, rollout, Control, Horizon, Rollout};
+use rollout::{relaxed_barrier, rollout, Control, Horizon, Lagrangian, Rollout};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::time::Instant;
@@ -193,6 +195,9 @@ pub struct IterationLog {
     pub ise_state_input: f64,
     /// ISE of the state-only equalities after the step.
     pub ise_state: f64,
+    /// ISE of the inequality violation after the step (augmented-Lagrangian inequalities
+    /// only; 0 otherwise).
+    pub ise_inequality: f64,
     /// Step taken (0 if none).
     pub alpha: f64,
     /// State-only penalty ρ used.
@@ -250,6 +255,9 @@ pub struct Solution<const NX: usize, const NU: usize> {
     pub ise_state_input: f64,
     /// ISE of the state-only equalities along `trajectory`.
     pub ise_state: f64,
+    /// ISE of the inequality violation `∫ Σ min(0, hᵢ)²` along `trajectory`
+    /// (augmented-Lagrangian inequalities only; 0 otherwise).
+    pub ise_inequality: f64,
     /// The optimised trajectory: the rollout of `policy` from the solve's initial state.
     /// (After an operating-point start whose first line search found no step, the operating
     /// nominal itself, which is no rollout.)
@@ -300,10 +308,16 @@ struct Workspace<const NX: usize, const NU: usize> {
     /// Which curvature `lq`/`proj` hold for the current nominal: `Some(true)` the
     /// Hamiltonian's, `Some(false)` Gauss-Newton's, `None` not computed yet.
     lq_hamiltonian: Option<bool>,
+    /// The augmented-Lagrangian multipliers (kept across warm solves).
+    multipliers: Multipliers,
+    /// Constraint values for the multiplier update.
+    g2: SVector<f64, NX>,
+    h: DVector<f64>,
+    state_capacity: usize,
 }
 
 impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
-    fn new(settings: &SlqSettings, inequality_capacity: usize) -> Self {
+    fn new(settings: &SlqSettings, inequality_capacity: usize, state_capacity: usize) -> Self {
         let batch = settings.line_search.batch;
         let n_alpha = alpha_count(&settings.line_search);
         let n_cand = batch.clamp(1, n_alpha);
@@ -327,6 +341,10 @@ impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
             terminal: TerminalQuadratic::default(),
             inequality_capacity,
             lq_hamiltonian: None,
+            multipliers: Multipliers::new(state_capacity, inequality_capacity),
+            g2: SVector::zeros(),
+            h: DVector::zeros(inequality_capacity),
+            state_capacity,
         }
     }
 }
@@ -512,13 +530,14 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
             });
         }
         let sys = &problem.system;
-        let cap = sys.capacities().inequality;
+        let caps = sys.capacities();
+        let (cap, state_cap) = (caps.inequality, caps.state);
         if self
             .ws
             .as_ref()
-            .is_none_or(|w| w.inequality_capacity != cap)
+            .is_none_or(|w| w.inequality_capacity != cap || w.state_capacity != state_cap)
         {
-            self.ws = Some(Workspace::new(&self.settings, cap));
+            self.ws = Some(Workspace::new(&self.settings, cap, state_cap));
         }
         let ws = self.ws.as_mut().expect("workspace was just created");
         let settings = &self.settings;
@@ -528,6 +547,7 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         let sol = &mut self.solution;
         if !warm {
             sol.value.clear();
+            ws.multipliers.reset();
         }
 
         let partitioned = settings.backward_pass == BackwardPass::Partitioned;
@@ -554,7 +574,9 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
             tf,
             breaks: &breaks,
             final_value: self.final_value.as_ref(),
+            lagrangian: None,
         };
+        let mut multipliers = std::mem::take(&mut ws.multipliers);
         let result = iterate(
             sys,
             settings,
@@ -562,9 +584,11 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
             x0,
             warm_start,
             ws,
+            &mut multipliers,
             sol,
             partitioned,
         );
+        ws.multipliers = multipliers;
         ws.breaks = breaks;
         sol.partition_starts.clone_from(&starts);
         ws.partition_starts = starts;
@@ -603,6 +627,7 @@ fn iterate<Sys, const NX: usize, const NU: usize>(
     x0: &SVector<f64, NX>,
     warm_start: Start<'_, NX, NU>,
     ws: &mut Workspace<NX, NU>,
+    multipliers: &mut Multipliers,
     sol: &mut Solution<NX, NU>,
     fast: bool,
 ) -> Result<(), SolverError>
@@ -612,6 +637,30 @@ where
     let clock_solve = Instant::now();
     let projection = input_projection(settings);
     let mut operating = false;
+    let mut rho = settings.state_penalty;
+    let state_al = settings.state_constraints == StateConstraintMethod::AugmentedLagrangian;
+    let ineq_al = settings.inequality.augmented_lagrangian();
+    let uses_multipliers = state_al || ineq_al.is_some();
+    // The horizon with the multipliers' terms, while they are not being updated.
+    fn terms<'a, const NX: usize>(
+        base: &Horizon<'a, NX>,
+        m: &'a Multipliers,
+        state_rho: Option<f64>,
+        ineq_rho: Option<f64>,
+    ) -> Horizon<'a, NX> {
+        let mut h = *base;
+        if state_rho.is_some() || ineq_rho.is_some() {
+            h.lagrangian = Some(Lagrangian {
+                multipliers: m,
+                state_rho,
+                ineq_rho,
+            });
+        }
+        h
+    }
+    let base = horizon;
+    let horizon_start = terms(base, multipliers, state_al.then_some(rho), ineq_al);
+    let horizon = &horizon_start;
     // The initial nominal and the policy that produced it (the solution's policy until a
     // step is accepted).
     match warm_start {
@@ -648,7 +697,6 @@ where
     }
     sol.policy.set_projection(projection);
 
-    let mut rho = settings.state_penalty;
     let w_merit = settings.constraint_merit_weight;
     sol.iterations.clear();
     sol.partition_backward_ms.clear();
@@ -658,6 +706,8 @@ where
     let mut forward_ms = ws.nominal.summary.seconds * 1e3;
     let mut forward_steps = ws.nominal.summary.stats.accepted;
     for iteration in 0..settings.max_iterations {
+        let horizon_now = terms(base, multipliers, state_al.then_some(rho), ineq_al);
+        let horizon = &horizon_now;
         if iteration > 0 && out_of_time(settings, &clock_solve) {
             status = Status::MaxTime;
             break;
@@ -798,6 +848,7 @@ where
             merit,
             ise_state_input: s.ise1,
             ise_state: s.ise2,
+            ise_inequality: s.ise3,
             alpha,
             penalty: rho,
             predicted_cost: predicted,
@@ -823,33 +874,67 @@ where
 
         // --- Phase 3: convergence (the rule is documented on `Status`).
         let scale = merit.abs().max(1.0);
-        let feasible = s.ise1 < settings.constraint_tolerance;
+        let tol = settings.constraint_tolerance;
+        let feasible =
+            s.ise1 < tol && (!state_al || s.ise2 < tol) && (ineq_al.is_none() || s.ise3 < tol);
         let predicted_gain = (merit0 - predicted).abs() / scale;
-        if search.chosen.is_none() {
-            if search.timed_out {
-                status = Status::MaxTime;
-                break;
-            }
-            let no_real_gain = merit0.is_finite()
-                && (merit0 - search.best_merit) / scale < settings.cost_tolerance;
-            let explained = predicted_gain < settings.stall_tolerance || projection_active;
-            status = if feasible && no_real_gain && explained {
-                Status::Converged
-            } else {
-                Status::Stalled
-            };
-            break;
-        }
         // A small change from a short step is no sign of convergence: the line search may
         // just have cut the step.
-        let small_change = (merit0 - merit).abs() / scale < settings.cost_tolerance
+        let small_change = search.chosen.is_some()
+            && (merit0 - merit).abs() / scale < settings.cost_tolerance
             && alpha >= settings.line_search.max_step;
         let nothing_predicted = predicted_gain < settings.cost_tolerance;
-        if (small_change || nothing_predicted) && feasible {
+        let no_step_explained = search.chosen.is_none() && {
+            let no_real_gain = merit0.is_finite()
+                && (merit0 - search.best_merit) / scale < settings.cost_tolerance;
+            // The LQ model over-predicts where it cannot see a kink: the projection, or the
+            // inactive pieces of the augmented Lagrangian's inequality terms.
+            let explained =
+                predicted_gain < settings.stall_tolerance || projection_active || ineq_al.is_some();
+            no_real_gain && explained
+        };
+        // The problem at the current multipliers (or penalty) is solved.
+        let inner_done = small_change || nothing_predicted || no_step_explained;
+        if search.chosen.is_none() && search.timed_out {
+            status = Status::MaxTime;
+            break;
+        }
+        if inner_done && feasible {
             status = Status::Converged;
             break;
         }
-        rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+        if uses_multipliers && inner_done {
+            // Method of multipliers: the inner problem is solved but the constraints are not
+            // met: move the multipliers (and grow ρ, bounded), then roll the same policy out
+            // again so that the next merit includes the new terms (the trajectory is the same:
+            // the same law, integrated the same way).
+            multipliers.update(
+                sys,
+                &ws.nominal.traj,
+                state_al.then_some(rho),
+                ineq_al,
+                &mut ws.g2,
+                &mut ws.h,
+            )?;
+            rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+            let hz = terms(base, multipliers, state_al.then_some(rho), ineq_al);
+            rollout(
+                sys,
+                &hz,
+                x0,
+                &Control::Policy(&sol.policy),
+                settings,
+                &mut ws.nominal,
+            )?;
+            continue;
+        }
+        if search.chosen.is_none() {
+            status = Status::Stalled;
+            break;
+        }
+        if !state_al {
+            rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+        }
     }
     let s = ws.nominal.summary;
     sol.status = status;
@@ -857,6 +942,7 @@ where
     sol.merit = s.merit(rho, w_merit);
     sol.ise_state_input = s.ise1;
     sol.ise_state = s.ise2;
+    sol.ise_inequality = s.ise3;
     sol.trajectory.assign(&ws.nominal.traj);
     Ok(())
 }
@@ -922,6 +1008,7 @@ where
                 costate,
                 operating,
                 rho,
+                horizon.lagrangian,
                 &mut ws.lq[..n],
                 &mut ws.proj[..n],
                 &mut ws.proj_free[..n],
@@ -1030,6 +1117,7 @@ where
         tf,
         breaks: &breaks,
         final_value,
+        lagrangian: None,
     };
     let mut ro = Rollout::new(settings, sys.capacities().inequality);
     // The policy's own projection, whatever the settings' method says.
@@ -1248,6 +1336,7 @@ fn lq_step<Sys, const NX: usize, const NU: usize>(
     costate: Option<&ValueFunction<NX>>,
     operating: bool,
     rho: f64,
+    lagrangian: Option<Lagrangian<'_>>,
     lq: &mut [LqPoint<NX, NU>],
     proj: &mut [ProjectedLq<NX, NU>],
     proj_free: &mut [ProjectedLq<NX, NU>],
@@ -1268,6 +1357,9 @@ where
                 sys.lq_model(mode, t, x, u, lq)?;
                 if let Some((mu, delta)) = barrier {
                     add_barrier(lq, mu, delta);
+                }
+                if let Some(al) = &lagrangian {
+                    add_lagrangian_terms(lq, al, traj.mode_ends[k]);
                 }
                 if let Some(v) = costate {
                     add_costate_curvature(sys, lq, &v.gradient_at(t, x), x, u);
@@ -1351,6 +1443,42 @@ fn lq_is_finite<const NX: usize, const NU: usize>(lq: &LqPoint<NX, NU>) -> bool 
         && fin(lq.state_eq.f.as_slice())
         && fin(lq.state_eq.h.as_slice())
         && ineq_finite
+}
+
+/// Adds the augmented-Lagrangian terms at one point: for the state-only equalities the
+/// multiplier shifts the penalty's target, `ρFᵀ(h + ν/ρ) = ρFᵀh + Fᵀν` (so the projection's
+/// `ρ` terms carry it); for each inequality row the Gauss-Newton expansion of
+/// `ψ(h, λ)`: gradient `−max(0, λ − ρh) ∇h`, curvature `ρ ∇h ∇hᵀ` where `λ − ρh > 0`.
+fn add_lagrangian_terms<const NX: usize, const NU: usize>(
+    lq: &mut LqPoint<NX, NU>,
+    al: &Lagrangian<'_>,
+    left: bool,
+) {
+    let t = lq.t;
+    if let Some(rho) = al.state_rho {
+        let eq = &mut lq.state_eq;
+        for r in 0..eq.count {
+            eq.h[r] += al.multipliers.state_row_at(t, left, r) / rho;
+        }
+    }
+    if let Some(rho) = al.ineq_rho {
+        let LqPoint { cost, ineq, .. } = lq;
+        for i in 0..ineq.count {
+            let lambda = al.multipliers.ineq_row_at(t, left, i);
+            let (psi, dpsi) = phr(ineq.value[i], lambda, rho);
+            cost.value += psi;
+            if dpsi == 0.0 {
+                continue;
+            }
+            let hx = SVector::<f64, NX>::from_fn(|j, _| ineq.dx[(i, j)]);
+            let hu = SVector::<f64, NU>::from_fn(|j, _| ineq.du[(i, j)]);
+            cost.dx += hx * dpsi;
+            cost.du += hu * dpsi;
+            cost.dxx += hx * hx.transpose() * rho;
+            cost.duu += hu * hu.transpose() * rho;
+            cost.dxu += hx * hu.transpose() * rho;
+        }
+    }
 }
 
 /// Adds the relaxed barrier's second-order expansion (Gauss-Newton in `h`) to the cost.

@@ -1,9 +1,10 @@
 //! The forward pass: integrating the system under a control law, interval by interval, with
 //! the inequality projection of the paper and the cost and constraint quadratures.
 
+use super::multipliers::{phr, Multipliers};
 use super::{InequalityMethod, SlqSettings, SolverError};
 use crate::integrate::{scaled_error_slice, IntegrationStats, Integrator, OdeState};
-use crate::problem::{Mode, ModeSchedule, SwitchedSystem};
+use crate::problem::{Mode, ModeSchedule, ModelError, SwitchedSystem};
 use crate::slq::riccati::ControllerUpdate;
 use crate::trajectory::{
     lerp, locate, project_onto_inequalities, FinalValue, Policy, ProjectionBuffers, Trajectory,
@@ -16,12 +17,15 @@ pub(crate) struct Augmented<const NX: usize> {
     pub x: SVector<f64, NX>,
     /// `∫ L dt`.
     pub cost: f64,
-    /// `∫ μ B(h) dt` (relaxed barrier only).
+    /// `∫ μ B(h) dt` with the relaxed barrier; `∫ νᵀg₂ + Σψ(h, λ) dt` with the augmented
+    /// Lagrangian: the constraint terms of the merit besides the penalties.
     pub barrier: f64,
     /// `∫ ‖g₁‖² dt`.
     pub ise1: f64,
     /// `∫ ‖g₂‖² dt`.
     pub ise2: f64,
+    /// `∫ Σ min(0, hᵢ)² dt` (augmented-Lagrangian inequalities only).
+    pub ise3: f64,
 }
 
 impl<const NX: usize> Default for Augmented<NX> {
@@ -32,6 +36,7 @@ impl<const NX: usize> Default for Augmented<NX> {
             barrier: 0.0,
             ise1: 0.0,
             ise2: 0.0,
+            ise3: 0.0,
         }
     }
 }
@@ -49,6 +54,7 @@ impl<const NX: usize> OdeState for Augmented<NX> {
         self.barrier += a * o.barrier;
         self.ise1 += a * o.ise1;
         self.ise2 += a * o.ise2;
+        self.ise3 += a * o.ise3;
     }
     /// Only the state steers the step size: the quadratures follow the same steps at 5th
     /// order and must not shrink them (a cost can be large where the state is smooth).
@@ -119,6 +125,8 @@ pub(crate) struct RolloutSummary {
     pub ise1: f64,
     /// ISE of the state-only equalities.
     pub ise2: f64,
+    /// ISE of the inequality violation (augmented-Lagrangian inequalities only).
+    pub ise3: f64,
     /// Integration counts.
     pub stats: IntegrationStats,
     /// Wall time [s].
@@ -158,6 +166,8 @@ pub(crate) struct Rollout<const NX: usize, const NU: usize> {
     pub projection_passes: Option<usize>,
     integ: Integrator<Augmented<NX>>,
     buffers: ProjectionBuffers,
+    /// Multiplier values at one time.
+    scratch: Vec<f64>,
 }
 
 impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
@@ -172,6 +182,7 @@ impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
             integ: Integrator::new(settings.forward.clone(), &Augmented::default()),
             projection_passes: None,
             buffers: ProjectionBuffers::with_capacity::<NX, NU>(inequality_capacity),
+            scratch: vec![0.0; inequality_capacity.max(NX)],
         }
     }
 }
@@ -192,6 +203,7 @@ pub(crate) fn relaxed_barrier(h: f64, delta: f64) -> (f64, f64, f64) {
 }
 
 /// Everything a rollout needs to know about the horizon.
+#[derive(Clone, Copy)]
 pub(crate) struct Horizon<'a, const NX: usize> {
     pub schedule: &'a ModeSchedule,
     pub t0: f64,
@@ -200,6 +212,68 @@ pub(crate) struct Horizon<'a, const NX: usize> {
     pub breaks: &'a [(f64, bool)],
     /// Value charged at `tf` besides the last mode's terminal cost (the MPC's terminal value).
     pub final_value: Option<&'a FinalValue<NX>>,
+    /// The augmented-Lagrangian terms, when a constraint method uses them.
+    pub lagrangian: Option<Lagrangian<'a>>,
+}
+
+/// The multipliers and penalties of the augmented-Lagrangian methods.
+#[derive(Clone, Copy)]
+pub(crate) struct Lagrangian<'a> {
+    pub multipliers: &'a Multipliers,
+    /// ρ of the state-only equalities, if they use the augmented Lagrangian.
+    pub state_rho: Option<f64>,
+    /// ρ of the inequalities, if they use the augmented Lagrangian.
+    pub ineq_rho: Option<f64>,
+}
+
+impl Lagrangian<'_> {
+    /// The running merit terms `νᵀg₂ + Σ ψ(hᵢ, λᵢ)` (the `½ρ‖g₂‖²` part is the merit's
+    /// penalty on the ISE) and the squared inequality violation `Σ min(0, hᵢ)²` at one
+    /// point; `g2` holds the `n2` state-equality values.
+    #[allow(clippy::too_many_arguments)]
+    pub fn running<Sys, const NX: usize, const NU: usize>(
+        &self,
+        sys: &Sys,
+        mode: Mode,
+        t: f64,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        left: bool,
+        g2: &SVector<f64, NX>,
+        n2: usize,
+        buffers: &mut ProjectionBuffers,
+        scratch: &mut [f64],
+    ) -> Result<(f64, f64), ModelError>
+    where
+        Sys: SwitchedSystem<NX, NU>,
+    {
+        let (mut extra, mut violation) = (0.0, 0.0);
+        if self.state_rho.is_some() {
+            self.multipliers.state_at(t, left, scratch);
+            extra += scratch
+                .iter()
+                .zip(g2.iter())
+                .take(n2)
+                .map(|(nu, g)| nu * g)
+                .sum::<f64>();
+        }
+        if let Some(rho) = self.ineq_rho {
+            let n = sys.inequality(mode, t, x, u, &mut buffers.h)?;
+            self.multipliers.ineq_at(t, left, scratch);
+            for (&h, &lambda) in buffers.h.iter().zip(scratch.iter()).take(n) {
+                if !h.is_finite() {
+                    return Err(ModelError::NonFinite {
+                        function: "inequality",
+                        t,
+                        mode,
+                    });
+                }
+                extra += phr(h, lambda, rho).0;
+                violation += h.min(0.0).powi(2);
+            }
+        }
+        Ok((extra, violation))
+    }
 }
 
 impl<const NX: usize> Horizon<'_, NX> {
@@ -248,6 +322,7 @@ where
         integ,
         buffers,
         projection_passes,
+        scratch,
     } = ro;
     projected.clear();
     segment_starts.clear();
@@ -288,11 +363,18 @@ where
                 let n2 = sys.state_equality(mode, t, &y.x, &mut g2)?;
                 dy.ise2 = g2.rows(0, n2).norm_squared();
                 dy.barrier = 0.0;
+                dy.ise3 = 0.0;
                 if let Some((mu, delta)) = barrier {
                     let n = sys.inequality(mode, t, &y.x, &u, &mut buffers.h)?;
                     for i in 0..n {
                         dy.barrier += mu * relaxed_barrier(buffers.h[i], delta).0;
                     }
+                }
+                if let Some(al) = &horizon.lagrangian {
+                    let (extra, violation) =
+                        al.running(sys, mode, t, &y.x, &u, t >= b, &g2, n2, buffers, scratch)?;
+                    dy.barrier += extra;
+                    dy.ise3 = violation;
                 }
                 Ok(())
             };
@@ -327,6 +409,7 @@ where
         barrier: y.barrier,
         ise1: y.ise1,
         ise2: y.ise2,
+        ise3: y.ise3,
         stats: summary.stats,
         seconds: start.elapsed().as_secs_f64(),
     };
@@ -355,6 +438,7 @@ where
         segment_starts,
         summary,
         buffers,
+        scratch,
         ..
     } = ro;
     traj.clear();
@@ -387,6 +471,12 @@ where
                 for j in 0..n {
                     bar += mu * relaxed_barrier(buffers.h[j], delta).0;
                 }
+            }
+            if let Some(al) = &horizon.lagrangian {
+                let left = i == steps;
+                bar += al
+                    .running(sys, mode, t, x0, &u, left, &g2, n2, buffers, scratch)?
+                    .0;
             }
             let (e1, e2) = (g1.rows(0, n1).norm_squared(), g2.rows(0, n2).norm_squared());
             if let Some((tp, lp, e1p, e2p)) = previous.filter(|_| i > 0) {

@@ -33,7 +33,8 @@ pub enum InequalityMethod {
     },
     /// An augmented Lagrangian (Powell–Hestenes–Rockafellar) per inequality row: the running
     /// cost gets `ψ(h, λ) = (max(0, λ − ρh)² − λ²) / (2ρ)` with a multiplier `λ(t) ≥ 0` on
-    /// the time grid, updated after every accepted iteration by `λ ← max(0, λ − ρh)`.
+    /// the time grid, updated by `λ ← max(0, λ − ρh)` whenever an iteration finds the problem
+    /// at the current multipliers solved but the inequalities violated.
     /// Reaches the constrained optimum (the multipliers converge to the true ones) with a
     /// moderate fixed `ρ`, instead of the barrier's `O(δ²/μ)` violation or the projection's
     /// path-dependent end point.
@@ -92,9 +93,13 @@ pub enum StateConstraintMethod {
     #[default]
     Penalty,
     /// An augmented Lagrangian `νᵀg₂ + ½ρ‖g₂‖²` with a multiplier `ν(t)` on the time grid,
-    /// updated after every accepted iteration by `ν ← ν + ρ g₂(x̄)`: the exact constrained
-    /// optimum with a moderate ρ. The solve converges only once `∫‖g₂‖²` meets
-    /// `constraint_tolerance`.
+    /// updated by `ν ← ν + ρ g₂(x̄)` (ρ then growing as with the penalty, up to
+    /// `state_penalty_max`) whenever an iteration finds the problem at the current
+    /// multipliers solved but the constraints violated. The solve converges only once `∫‖g₂‖²` meets `constraint_tolerance`. Where
+    /// the constraint's multiplier is a regular function of time this reaches the exact
+    /// optimum with a moderate ρ; a constraint of relative degree two entered at a switch
+    /// (a rail `y = c` for a point mass) has impulsive multipliers at the junctions, which
+    /// the update builds up only slowly (see `tests/augmented_lagrangian.rs`).
     AugmentedLagrangian,
 }
 
