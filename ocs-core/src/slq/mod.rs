@@ -24,8 +24,8 @@ pub(crate) mod rollout;
 mod settings;
 
 pub use settings::{
-    BackwardPass, HessianApproximation, InequalityMethod, LineSearchSettings, PartitionSettings,
-    SettingsError, SlqSettings, StateConstraintMethod,
+    BackwardForm, BackwardPass, HessianApproximation, InequalityMethod, LineSearchSettings,
+    PartitionSettings, SettingsError, SlqSettings, StateConstraintMethod,
 };
 
 use crate::integrate::{IntegrationStats, Integrator, IntegratorError};

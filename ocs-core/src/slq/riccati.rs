@@ -100,8 +100,20 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
     pub fn project(&mut self, lq: &LqPoint<NX, NU>, rho: f64) -> Result<(), ProjectionFailure> {
         let cost = &lq.cost;
         let r_mat = (cost.duu + cost.duu.transpose()) * 0.5;
-        let chol = r_mat.cholesky().ok_or(ProjectionFailure::InputCost)?;
-        let r_inv = chol.inverse();
+        // A diagonal R (HyQ's, the cartpole's) is inverted entry by entry; products with it
+        // are row or column scalings.
+        let diagonal = (0..NU).all(|j| (0..NU).all(|i| i == j || r_mat[(i, j)] == 0.0));
+        let r_inv = if diagonal {
+            if !(0..NU).all(|i| r_mat[(i, i)] > 0.0 && r_mat[(i, i)].is_finite()) {
+                return Err(ProjectionFailure::InputCost);
+            }
+            SMatrix::<f64, NU, NU>::from_diagonal(&r_mat.diagonal().map(|v| 1.0 / v))
+        } else {
+            r_mat
+                .cholesky()
+                .ok_or(ProjectionFailure::InputCost)?
+                .inverse()
+        };
         let a = &lq.flow.a;
         let b = &lq.flow.b;
         let p = &cost.dxu;
@@ -123,7 +135,15 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
             let eq = &lq.state_input_eq;
             // Rows ≥ nc of D are zero; pad DR⁻¹Dᵀ with identity there so one fixed-size
             // factorisation serves every count (the padding leaves D† unchanged).
-            let d_rinv = eq.d * r_inv;
+            let d_rinv = if diagonal {
+                let mut m = eq.d;
+                for j in 0..NU {
+                    m.column_mut(j).scale_mut(r_inv[(j, j)]);
+                }
+                m
+            } else {
+                eq.d * r_inv
+            };
             let mut drd = d_rinv * eq.d.transpose();
             for i in nc..NU {
                 drd[(i, i)] = 1.0;
@@ -139,16 +159,27 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
             if lo.is_nan() || lo * lo <= RANK_TOLERANCE * hi * hi {
                 return Err(ProjectionFailure::Constraints);
             }
-            let drd_inv = drd_chol.inverse();
-            let d_dag = d_rinv.transpose() * drd_inv;
+            // D† = R⁻¹Dᵀ(DR⁻¹Dᵀ)⁻¹ = ((DR⁻¹Dᵀ)⁻¹ DR⁻¹)ᵀ, by the factorisation's solve.
+            let d_dag = drd_chol.solve(&d_rinv).transpose();
             self.c = d_dag * eq.c;
             self.e = d_dag * eq.e;
             self.w = r_inv - d_dag * d_rinv;
             self.w = (self.w + self.w.transpose()) * 0.5;
             self.a = a - b * self.c;
-            let pc = p * self.c;
-            let rc = r_mat * self.c;
-            self.q = cost.dxx + self.c.tr_mul(&rc) - pc - pc.transpose();
+            let rc = if diagonal {
+                let mut m = self.c;
+                for i in 0..NU {
+                    m.row_mut(i).scale_mut(r_mat[(i, i)]);
+                }
+                m
+            } else {
+                r_mat * self.c
+            };
+            self.q = cost.dxx + self.c.tr_mul(&rc);
+            if p.iter().any(|&v| v != 0.0) {
+                let pc = p * self.c;
+                self.q -= pc + pc.transpose();
+            }
             self.qv = cost.dx - self.c.tr_mul(&cost.du);
             let re = r_mat * self.e;
             self.cre = self.c.tr_mul(&re);
@@ -405,7 +436,10 @@ pub(crate) mod tests {
 
     fn identities_hold<const NX: usize, const NU: usize>(nc: usize, seed: u64) {
         let mut rng = Rng(seed);
-        let lq = random_point::<NX, NU>(&mut rng, nc);
+        let mut lq = random_point::<NX, NU>(&mut rng, nc);
+        if seed.is_multiple_of(3) {
+            lq.cost.duu = SMatrix::from_diagonal(&lq.cost.duu.diagonal());
+        }
         let mut p = ProjectedLq::<NX, NU>::default();
         p.project(&lq, 0.0).unwrap();
         let r = lq.cost.duu;
@@ -448,7 +482,12 @@ pub(crate) mod tests {
     /// `riccati_rhs` against the paper's lines 11–26 computed densely from the unprojected data.
     fn rhs_matches_dense<const NX: usize, const NU: usize>(nc: usize, seed: u64, bias: bool) {
         let mut rng = Rng(seed);
-        let lq = random_point::<NX, NU>(&mut rng, nc);
+        let mut lq = random_point::<NX, NU>(&mut rng, nc);
+        if seed.is_multiple_of(3) {
+            // A diagonal R and no cross term: the projection's fast paths.
+            lq.cost.duu = SMatrix::from_diagonal(&lq.cost.duu.diagonal());
+            lq.cost.dxu.fill(0.0);
+        }
         let y = random_state::<NX>(&mut rng);
         let mut p = ProjectedLq::<NX, NU>::default();
         p.project(&lq, 0.0).unwrap();
