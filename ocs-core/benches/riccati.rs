@@ -43,12 +43,72 @@ fn data() -> (ProjectedLq<N, N>, RiccatiState<N>) {
     (p, v)
 }
 
+/// The LQ point of `data` with a diagonal R and no cross term (as HyQ's).
+fn hyq_like_point() -> LqPoint<N, N> {
+    let f = |i: usize, j: usize, k: f64| ((i * 31 + j * 17) as f64 * k).sin();
+    let mut lq = LqPoint::<N, N>::new(0);
+    lq.flow.a = SMatrix::from_fn(|i, j| 0.1 * f(i, j, 0.3));
+    lq.flow.b = SMatrix::from_fn(|i, j| 0.1 * f(i, j, 0.7));
+    lq.cost.duu = SMatrix::from_diagonal(&SVector::from_fn(|i, _| 1e-3 * (1.0 + 0.1 * i as f64)));
+    let q = SMatrix::<f64, N, N>::from_fn(|i, j| 0.01 * f(i, j, 0.13));
+    lq.cost.dxx = q * q.transpose() + SMatrix::identity();
+    lq.state_input_eq.count = 14;
+    for i in 0..14 {
+        for j in 0..N {
+            lq.state_input_eq.d[(i, j)] = f(i, j, 0.37) + if i == j { 2.0 } else { 0.0 };
+            lq.state_input_eq.c[(i, j)] = 0.1 * f(i, j, 0.41);
+        }
+    }
+    lq
+}
+
+/// `riccati_rhs` as it was before issue 10, with matrix `tr_mul` (entry-wise dot products),
+/// for a before/after in one run.
+fn riccati_rhs_tr_mul(p: &ProjectedLq<N, N>, y: &RiccatiState<N>, dy: &mut RiccatiState<N>) {
+    let m_mat = p.pt + p.b.tr_mul(&y.s_mat);
+    let wm = p.w * m_mat;
+    let at_s = p.a.tr_mul(&y.s_mat);
+    dy.s_mat = m_mat.tr_mul(&wm) - at_s - at_s.transpose() - p.q;
+    let m = p.r + p.b.tr_mul(&y.s);
+    let me = p.b.tr_mul(&y.se);
+    dy.s = wm.tr_mul(&m) - p.a.tr_mul(&y.s) - p.qv - y.s_mat * p.bias;
+    dy.se = wm.tr_mul(&me) + m_mat.tr_mul(&p.e) - p.a.tr_mul(&y.se) - p.cre;
+    let mt = m + me;
+    dy.s0 = 0.5 * mt.dot(&(p.w * mt)) - 0.5 * p.ere + p.e.dot(&mt) - (y.s + y.se).dot(&p.bias);
+}
+
 fn bench(c: &mut Criterion) {
     let (p, v) = data();
+    // The projection, general (dense R, cross term) and with HyQ's structure (diagonal R,
+    // P = 0), which takes the fast paths.
+    let mut dense = hyq_like_point();
+    let r = SMatrix::<f64, N, N>::from_fn(|i, j| 1e-3 * ((i * 7 + j * 3) as f64 * 0.11).sin());
+    dense.cost.duu = r * r.transpose() + SMatrix::identity() * 1e-3;
+    dense.cost.dxu = SMatrix::from_fn(|i, j| 1e-3 * ((i + 2 * j) as f64).cos());
+    let diag = hyq_like_point();
+    let mut out = ProjectedLq::default();
+    c.bench_function("project_24x24_trot_dense_r", |b| {
+        b.iter(|| {
+            out.project(black_box(&dense), 0.0).unwrap();
+            black_box(out.ere)
+        })
+    });
+    c.bench_function("project_24x24_trot_diagonal_r", |b| {
+        b.iter(|| {
+            out.project(black_box(&diag), 0.0).unwrap();
+            black_box(out.ere)
+        })
+    });
     let mut dy = RiccatiState::default();
     c.bench_function("riccati_rhs_24x24_trot", |b| {
         b.iter(|| {
             riccati_rhs(black_box(&p), black_box(&v), &mut dy);
+            black_box(dy.s0)
+        })
+    });
+    c.bench_function("riccati_rhs_24x24_trot_before_issue_10", |b| {
+        b.iter(|| {
+            riccati_rhs_tr_mul(black_box(&p), black_box(&v), &mut dy);
             black_box(dy.s0)
         })
     });

@@ -97,7 +97,7 @@ impl<const NX: usize> ReducedLq<NX> {
             self.ls = -p.qv;
             self.le = -p.cre;
         } else {
-            let pw = p.pt.tr_mul(&p.w);
+            let pw = p.pt.transpose() * p.w;
             self.a = p.a - bw * p.pt;
             self.q = p.q - pw * p.pt;
             self.q = (self.q + self.q.transpose()) * 0.5;
@@ -144,7 +144,7 @@ pub(crate) fn reduced_rhs<const NX: usize>(
 /// The linear part `L` of the right-hand side (module docs).
 #[inline]
 fn linear_rhs<const NX: usize>(d: &ReducedLq<NX>, y: &RiccatiState<NX>, dy: &mut RiccatiState<NX>) {
-    let at_s = d.a.tr_mul(&y.s_mat);
+    let at_s = d.a.transpose() * y.s_mat;
     dy.s_mat = -(at_s + at_s.transpose()) - d.q;
     dy.s = d.ls - d.a.tr_mul(&y.s) - y.s_mat * d.bias;
     dy.se = d.le - d.a.tr_mul(&y.se) + y.s_mat * d.be;
