@@ -10,8 +10,8 @@
 //! states with random settings, warm starts with mismatched policies, and FastSLQ partition
 //! times that snap onto switches.
 //!
-//! The case count: `OCS_PROPTEST_CASES` is the total over all classes (default 2 000, a few
-//! seconds in release on 2 cores). The full run of issue 12 (12 000 cases, about 20 s) is
+//! The case count: `OCS_PROPTEST_CASES` sets the total over all classes (default 2 000: 2 080
+//! cases, 2 s in release on 2 cores). The full run of issue 12 (12 480 cases, about 12 s) is
 //!
 //! ```text
 //! OCS_PROPTEST_CASES=12000 cargo test --release --test bad_input
@@ -850,10 +850,6 @@ fn solve_with_limit(limit: f64) -> Result<(ocs::Status, f64, f64), String> {
 }
 
 #[test]
-#[ignore = "solver bug at 787bda8: NaN inequality values are dropped silently (comparisons \
-            with NaN are false, the LQ finiteness check skips inequalities), so input_limit = \
-            Some(NaN) solves as unconstrained and returns Ok; the solver owner's rollout.rs \
-            work in progress refuses it (passes there): un-ignore when that lands"]
 fn a_nan_inequality_is_an_error() {
     let r = solve_with_limit(f64::NAN);
     assert!(r.is_err(), "NaN limit: {r:?}");
