@@ -100,7 +100,7 @@ fn status(log: &RunLog) {
         }
         _ => f64::NAN,
     };
-    println!(
+    ocs::outln!(
         "t {:5.2} s | MPC {:5.1} calls/s wall, solve {:5.1} ms | roll {:+5.2}° pitch {:+5.2}° z {:.3} m | failures {}",
         st.t,
         span,
@@ -156,7 +156,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     } else {
         Clock::Simulated
     };
-    println!(
+    ocs::outln!(
         "HyQ ({:.1} kg) trots in place for {:.1} s: {:?}, {} modes ahead, {} iteration(s) per call, {} thread(s), {}{}",
         hyq.mass(),
         args.duration,
@@ -191,7 +191,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         &mut status,
     );
     let summary = summarize(&log, &hyq, Vector2::new(x0[3], x0[4]));
-    println!(
+    ocs::outln!(
         "summary: {:.2} s in {:.1} s wall, {} MPC calls ({} failed, {} deadline misses, {} measurements rejected)\n\
          \x20 MPC {:.1} ± {:.1} Hz, solve p50 {:.1} ms p99 {:.1} ms\n\
          \x20 |roll| ≤ {:.2}°, |pitch| ≤ {:.2}°, CoM height {:.3}–{:.3} m, drift {:.3} m, final speed {:.3} m/s\n\
@@ -221,6 +221,10 @@ fn main() -> Result<(), Box<dyn Error>> {
         summary.fell
     );
     write_report(&args.out, &log, &hyq, &summary, args.push)?;
-    println!("wrote {}", args.out.display());
+    ocs::outln!(
+        "wrote {} (open {} in a browser to watch the run)",
+        args.out.display(),
+        args.out.join("replay.html").display()
+    );
     Ok(())
 }

@@ -37,6 +37,9 @@ pub enum ReportError {
     /// A plot failed.
     #[error(transparent)]
     Plot(#[from] PlotError),
+    /// The 3D replay could not be built or written.
+    #[error(transparent)]
+    Replay(#[from] ocs_viewer::ReplayError),
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> Result<(), ReportError> {
@@ -104,6 +107,47 @@ pub fn write_report(
         plot_push(dir, log, hyq, p)?;
     }
     plot_feet(dir, log, hyq)?;
+    write_replay(&dir.join("replay.html"), log, hyq, summary, push)?;
+    Ok(())
+}
+
+/// Frames per second of the replay (the log has one step per millisecond).
+const REPLAY_FPS: f64 = 100.0;
+/// Most points drawn of one MPC plan.
+const REPLAY_PLAN_POINTS: usize = 50;
+
+/// Writes the run as a self-contained 3D replay (see `ocs_viewer`): the true state and the
+/// applied input at 100 frames per second, the push while it acts, and every plan's CoM path.
+pub fn write_replay(
+    path: &Path,
+    log: &RunLog,
+    hyq: &Hyq,
+    summary: &Summary,
+    push: Option<Push>,
+) -> Result<(), ReportError> {
+    let mut replay = ocs_viewer::Replay::new(hyq.kinematics());
+    replay.set_title("HyQ under the real-time-iteration MPC");
+    replay.set_mpc_rate(
+        summary
+            .mpc_hz_mean
+            .is_finite()
+            .then_some(summary.mpc_hz_mean),
+    );
+    let mut next = f64::NEG_INFINITY;
+    for step in &log.steps {
+        if step.t + 1e-9 < next || !step.x.iter().all(|v| v.is_finite()) {
+            continue;
+        }
+        next = step.t + 1.0 / REPLAY_FPS;
+        let force = push.map(|p| p.force(step.t)).filter(|f| f.norm() > 0.0);
+        replay.push_frame(step.t, &step.x, &step.applied, step.mode, force)?;
+    }
+    for plan in &log.plans {
+        let states = &plan.trajectory.states;
+        let stride = states.len().div_ceil(REPLAY_PLAN_POINTS).max(1);
+        replay.add_plan_states(plan.t0, states.iter().step_by(stride))?;
+    }
+    replay.write_html(path)?;
     Ok(())
 }
 
