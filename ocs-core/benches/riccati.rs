@@ -62,13 +62,14 @@ fn hyq_like_point() -> LqPoint<N, N> {
     lq
 }
 
-/// `riccati_rhs` as it was before issue 10, with matrix `tr_mul` (entry-wise dot products),
-/// for a before/after in one run.
-fn riccati_rhs_tr_mul(p: &ProjectedLq<N, N>, y: &RiccatiState<N>, dy: &mut RiccatiState<N>) {
-    let m_mat = p.pt + p.b.tr_mul(&y.s_mat);
+/// `riccati_rhs` with `a.transpose() * b` for nalgebra's entry-wise matrix `tr_mul`: measured
+/// faster, not adopted (it rounds differently, and the solver's default answers must not
+/// move; see BENCHMARKS.md).
+fn riccati_rhs_transposed(p: &ProjectedLq<N, N>, y: &RiccatiState<N>, dy: &mut RiccatiState<N>) {
+    let m_mat = p.pt + p.b.transpose() * y.s_mat;
     let wm = p.w * m_mat;
-    let at_s = p.a.tr_mul(&y.s_mat);
-    dy.s_mat = m_mat.tr_mul(&wm) - at_s - at_s.transpose() - p.q;
+    let at_s = p.a.transpose() * y.s_mat;
+    dy.s_mat = m_mat.transpose() * wm - at_s - at_s.transpose() - p.q;
     let m = p.r + p.b.tr_mul(&y.s);
     let me = p.b.tr_mul(&y.se);
     dy.s = wm.tr_mul(&m) - p.a.tr_mul(&y.s) - p.qv - y.s_mat * p.bias;
@@ -106,9 +107,9 @@ fn bench(c: &mut Criterion) {
             black_box(dy.s0)
         })
     });
-    c.bench_function("riccati_rhs_24x24_trot_before_issue_10", |b| {
+    c.bench_function("riccati_rhs_24x24_trot_transpose_products", |b| {
         b.iter(|| {
-            riccati_rhs_tr_mul(black_box(&p), black_box(&v), &mut dy);
+            riccati_rhs_transposed(black_box(&p), black_box(&v), &mut dy);
             black_box(dy.s0)
         })
     });

@@ -100,20 +100,8 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
     pub fn project(&mut self, lq: &LqPoint<NX, NU>, rho: f64) -> Result<(), ProjectionFailure> {
         let cost = &lq.cost;
         let r_mat = (cost.duu + cost.duu.transpose()) * 0.5;
-        // A diagonal R (HyQ's, the cartpole's) is inverted entry by entry; products with it
-        // are row or column scalings.
-        let diagonal = (0..NU).all(|j| (0..NU).all(|i| i == j || r_mat[(i, j)] == 0.0));
-        let r_inv = if diagonal {
-            if !(0..NU).all(|i| r_mat[(i, i)] > 0.0 && r_mat[(i, i)].is_finite()) {
-                return Err(ProjectionFailure::InputCost);
-            }
-            SMatrix::<f64, NU, NU>::from_diagonal(&r_mat.diagonal().map(|v| 1.0 / v))
-        } else {
-            r_mat
-                .cholesky()
-                .ok_or(ProjectionFailure::InputCost)?
-                .inverse()
-        };
+        let chol = r_mat.cholesky().ok_or(ProjectionFailure::InputCost)?;
+        let r_inv = chol.inverse();
         let a = &lq.flow.a;
         let b = &lq.flow.b;
         let p = &cost.dxu;
@@ -135,15 +123,7 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
             let eq = &lq.state_input_eq;
             // Rows ≥ nc of D are zero; pad DR⁻¹Dᵀ with identity there so one fixed-size
             // factorisation serves every count (the padding leaves D† unchanged).
-            let d_rinv = if diagonal {
-                let mut m = eq.d;
-                for j in 0..NU {
-                    m.column_mut(j).scale_mut(r_inv[(j, j)]);
-                }
-                m
-            } else {
-                eq.d * r_inv
-            };
+            let d_rinv = eq.d * r_inv;
             let mut drd = d_rinv * eq.d.transpose();
             for i in nc..NU {
                 drd[(i, i)] = 1.0;
@@ -159,27 +139,16 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
             if lo.is_nan() || lo * lo <= RANK_TOLERANCE * hi * hi {
                 return Err(ProjectionFailure::Constraints);
             }
-            // D† = R⁻¹Dᵀ(DR⁻¹Dᵀ)⁻¹ = ((DR⁻¹Dᵀ)⁻¹ DR⁻¹)ᵀ, by the factorisation's solve.
-            let d_dag = drd_chol.solve(&d_rinv).transpose();
+            let drd_inv = drd_chol.inverse();
+            let d_dag = d_rinv.transpose() * drd_inv;
             self.c = d_dag * eq.c;
             self.e = d_dag * eq.e;
             self.w = r_inv - d_dag * d_rinv;
             self.w = (self.w + self.w.transpose()) * 0.5;
             self.a = a - b * self.c;
-            let rc = if diagonal {
-                let mut m = self.c;
-                for i in 0..NU {
-                    m.row_mut(i).scale_mut(r_mat[(i, i)]);
-                }
-                m
-            } else {
-                r_mat * self.c
-            };
-            self.q = cost.dxx + self.c.transpose() * rc;
-            if p.iter().any(|&v| v != 0.0) {
-                let pc = p * self.c;
-                self.q -= pc + pc.transpose();
-            }
+            let pc = p * self.c;
+            let rc = r_mat * self.c;
+            self.q = cost.dxx + self.c.tr_mul(&rc) - pc - pc.transpose();
             self.qv = cost.dx - self.c.tr_mul(&cost.du);
             let re = r_mat * self.e;
             self.cre = self.c.tr_mul(&re);
@@ -301,12 +270,10 @@ pub fn riccati_rhs<const NX: usize, const NU: usize>(
     y: &RiccatiState<NX>,
     dy: &mut RiccatiState<NX>,
 ) {
-    // (Matrix-matrix `tr_mul` runs entry by entry as dot products; a transpose then a product
-    // is ~2× faster at 24 × 24.)
-    let m_mat = p.pt + p.b.transpose() * y.s_mat;
+    let m_mat = p.pt + p.b.tr_mul(&y.s_mat);
     let wm = p.w * m_mat;
-    let at_s = p.a.transpose() * y.s_mat;
-    dy.s_mat = m_mat.transpose() * wm - at_s - at_s.transpose() - p.q;
+    let at_s = p.a.tr_mul(&y.s_mat);
+    dy.s_mat = m_mat.tr_mul(&wm) - at_s - at_s.transpose() - p.q;
     let m = p.r + p.b.tr_mul(&y.s);
     let me = p.b.tr_mul(&y.se);
     dy.s = wm.tr_mul(&m) - p.a.tr_mul(&y.s) - p.qv - y.s_mat * p.bias;
@@ -347,7 +314,7 @@ impl<const NX: usize, const NU: usize> ControllerUpdate<NX, NU> {
     #[inline]
     pub fn compute(&mut self, p: &ProjectedLq<NX, NU>, v: &RiccatiState<NX>) {
         // (WM)ᵀ = MᵀW since W is symmetric; W M is the same product the Riccati takes.
-        let m_mat = p.pt + p.b.transpose() * v.s_mat;
+        let m_mat = p.pt + p.b.tr_mul(&v.s_mat);
         self.gain = -(p.w * m_mat) - p.c;
         self.l = -(p.w * (p.r + p.b.tr_mul(&v.s)));
         self.le = -(p.w * p.b.tr_mul(&v.se)) - p.e;
