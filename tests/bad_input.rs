@@ -867,10 +867,9 @@ fn an_infeasible_limit_is_not_a_quiet_ok() {
     }
 }
 
+/// Was 113 s (diverging candidates integrated to the step limit) before the line search's
+/// divergence bound.
 #[test]
-#[ignore = "solver bug: slow failure, 2 iterations from the standing state pitched by 0.3 rad \
-            under the pace take 113 s (then Stalled); issue 12 traces it to diverging \
-            line-search candidates integrated up to max_steps per segment"]
 fn hyq_from_a_pitched_state_returns_within_seconds() {
     use ocs::models::legged::Hyq;
     let r = guarded(Duration::from_secs(5), || {

@@ -44,6 +44,17 @@ pub enum IntegratorError {
         /// Time of the non-finite state.
         t: f64,
     },
+    /// A quantity the caller bounds left its bound (a line-search candidate whose running
+    /// merit already exceeds what any acceptable step may cost).
+    #[error("diverged at t = {t:e}: {value:e} exceeds the bound {bound:e}")]
+    Diverged {
+        /// Time reached.
+        t: f64,
+        /// The bounded quantity.
+        value: f64,
+        /// Its bound.
+        bound: f64,
+    },
     /// The integrator's settings are invalid (e.g. a zero or negative fixed step).
     #[error("invalid integrator setting `{field}`: {reason}")]
     InvalidSettings {

@@ -1227,6 +1227,9 @@ where
             break;
         }
         let count = batch.min(n_alpha - first).min(left);
+        // The nominal's merit (also after an operating-point start, whose m₀ is ∞) sets the
+        // scale of the divergence bound.
+        let reference = ws.nominal.summary.merit(rho, w_merit);
         let update = &ws.update[..n];
         let times = &ws.nominal.traj.times[..n];
         ws.candidates[..count]
@@ -1240,7 +1243,17 @@ where
                     update,
                     alpha,
                 };
-                match rollout(sys, horizon, x0, &control, settings, ro) {
+                // Far above the nominal's merit (the running merit is a lower bound of the
+                // final one when the cost is ≥ 0): a diverging candidate stops early instead
+                // of running to the step limit.
+                ro.merit_bound = if reference.is_finite() {
+                    reference + DIVERGENCE_FACTOR * (reference.abs() + 1.0)
+                } else {
+                    f64::INFINITY
+                };
+                let result = rollout(sys, horizon, x0, &control, settings, ro);
+                ro.merit_bound = f64::INFINITY;
+                match result {
                     Ok(()) => {
                         *failed = false;
                         Ok(())
@@ -1281,6 +1294,10 @@ where
     }
     Ok(out)
 }
+
+/// How far above `|m₀| + 1` a line-search candidate's running merit may rise before the
+/// candidate counts as diverged.
+const DIVERGENCE_FACTOR: f64 = 1e3;
 
 /// Tolerance on `h` below which a projected inequality counts as active.
 const ACTIVE_TOLERANCE: f64 = 1e-6;

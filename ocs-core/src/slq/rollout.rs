@@ -3,7 +3,9 @@
 
 use super::multipliers::{phr, Multipliers};
 use super::{InequalityMethod, SlqSettings, SolverError};
-use crate::integrate::{scaled_error_slice, IntegrationStats, Integrator, OdeState};
+use crate::integrate::{
+    scaled_error_slice, IntegrationStats, Integrator, IntegratorError, OdeState,
+};
 use crate::problem::{Mode, ModeSchedule, ModelError, SwitchedSystem};
 use crate::slq::riccati::ControllerUpdate;
 use crate::trajectory::{
@@ -164,6 +166,9 @@ pub(crate) struct Rollout<const NX: usize, const NU: usize> {
     pub summary: RolloutSummary,
     /// Projection passes instead of the settings' (a replayed policy brings its own).
     pub projection_passes: Option<usize>,
+    /// The rollout stops with `IntegratorError::Diverged` once `∫ L + μB + ‖g₁‖² + ‖g₂‖²`
+    /// exceeds this (∞ but in the line search).
+    pub merit_bound: f64,
     integ: Integrator<Augmented<NX>>,
     buffers: ProjectionBuffers,
     /// Multiplier values at one time.
@@ -181,6 +186,7 @@ impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
             summary: RolloutSummary::default(),
             integ: Integrator::new(settings.forward.clone(), &Augmented::default()),
             projection_passes: None,
+            merit_bound: f64::INFINITY,
             buffers: ProjectionBuffers::with_capacity::<NX, NU>(inequality_capacity),
             scratch: vec![0.0; inequality_capacity.max(NX)],
         }
@@ -323,6 +329,7 @@ where
         buffers,
         projection_passes,
         scratch,
+        merit_bound,
     } = ro;
     projected.clear();
     segment_starts.clear();
@@ -378,10 +385,21 @@ where
                 }
                 Ok(())
             };
+        let bound = *merit_bound;
         let stats = integ.integrate(&mut rhs, a, &mut y, b, |t, y| {
             traj.push(t, y.x, SVector::zeros(), mode, false);
             cum_running.push(y.cost + y.barrier);
             cum_ise2.push(y.ise2);
+            // A candidate whose running merit already exceeds the bound cannot be accepted:
+            // stop it here rather than integrate a diverging state to the step limit.
+            let running = y.cost + y.barrier + y.ise1 + y.ise2;
+            if running > bound {
+                return Err(SolverError::Forward(IntegratorError::Diverged {
+                    t,
+                    value: running,
+                    bound,
+                }));
+            }
             Ok(())
         })?;
         summary.stats += stats;
