@@ -857,14 +857,21 @@ fn a_nan_inequality_is_an_error() {
     assert!(e.contains("inequality"), "{e}");
 }
 
+/// `|u| ≤ −5` (rows `−5 − u ≥ 0`, `u − 5 ≥ 0`) used to return a quiet `Ok(Converged)`.
 #[test]
-#[ignore = "solver bug: an infeasible constant limit (|u| ≤ −5) returns Ok with no sign of \
-            infeasibility"]
-fn an_infeasible_limit_is_not_a_quiet_ok() {
+fn an_infeasible_limit_is_refused_up_front() {
     match solve_with_limit(-5.0) {
-        Err(_) => {}
+        Err(e) => {
+            assert!(
+                e.contains("infeasible") && e.contains("rows 0 and 1"),
+                "{e}"
+            );
+            assert!(e.contains("-1e1"), "the gap −10 is named: {e}");
+        }
         Ok((status, max_u, cost)) => panic!("Ok({status:?}), max |u| {max_u}, cost {cost}"),
     }
+    // A zero-width limit is feasible (u = 0) and still solves.
+    assert!(solve_with_limit(0.0).is_ok());
 }
 
 /// Was 113 s (diverging candidates integrated to the step limit) before the line search's
@@ -894,4 +901,72 @@ fn hyq_from_a_pitched_state_returns_within_seconds() {
     });
     // Ok or Err, but within seconds (the thread of a case that hangs is left behind).
     assert!(r.is_ok(), "{}", r.unwrap_err());
+}
+
+/// HyQ from perturbed standing states (the slow cases found with the issue: 13–85 s for one
+/// or two iterations, before the line search's divergence bound): each returns, `Ok` or
+/// `Err`, within seconds. Set `OCS_PRINT_HYQ_STARTS=1` to print each case's time and outcome.
+#[test]
+fn hyq_from_perturbed_states_returns_within_seconds() {
+    use ocs::models::legged::Hyq;
+    let print = std::env::var_os("OCS_PRINT_HYQ_STARTS").is_some();
+    // (name, gait, state index, offset): index 0 yaw, 1 pitch, 2 roll, 5 height.
+    type Case = (&'static str, fn() -> Gait, usize, f64);
+    let cases: [Case; 10] = [
+        ("trot, roll +0.5", Gait::trot, 2, 0.5),
+        ("trot, yaw +1", Gait::trot, 0, 1.0),
+        ("trot, height +0.2", Gait::trot, 5, 0.2),
+        ("trot, height -0.2", Gait::trot, 5, -0.2),
+        ("trot, height +0.3", Gait::trot, 5, 0.3),
+        ("trot, height -0.3", Gait::trot, 5, -0.3),
+        ("trot, roll +0.3", Gait::trot, 2, 0.3),
+        ("static walk, roll +0.3", Gait::static_walk, 2, 0.3),
+        ("pace, pitch +0.3", Gait::pace, 1, 0.3),
+        (
+            "trot, pitch +pi/2",
+            Gait::trot,
+            1,
+            std::f64::consts::FRAC_PI_2,
+        ),
+    ];
+    for (name, gait, index, offset) in cases {
+        let r = guarded(Duration::from_secs(10), move || {
+            let gait = GaitSchedule::periodic(gait(), 0.0).unwrap();
+            let hyq = Hyq::default().with_gait_schedule(gait);
+            let problem = hyq.problem(0.0, 1.2).unwrap();
+            let mut x0 = hyq.standing_state();
+            x0[index] += offset;
+            let operating = |_t: f64, mode: Mode| hyq.gravity_compensating_input(mode);
+            let settings = SlqSettings {
+                max_iterations: 2,
+                threads: 1,
+                ..SlqSettings::default()
+            };
+            let mut solver = Slq::new(settings).unwrap();
+            let start = std::time::Instant::now();
+            let r = solver
+                .solve_from(&problem, 0.0, &x0, ocs::Start::Operating(&operating))
+                .map(|s| {
+                    assert!(s.cost.is_finite(), "a non-finite Ok");
+                    (s.status, s.cost)
+                })
+                .map_err(|e| e.to_string());
+            (r, start.elapsed())
+        });
+        match r {
+            Ok((outcome, elapsed)) => {
+                if print {
+                    println!("{name}: {elapsed:.2?}, {outcome:?}");
+                }
+                // At pitch π/2 the ZYX Euler-angle rates are singular (1/cos ϑ ≈ 1.6e16): the
+                // error names the mode and the model's size, not only a time.
+                if let Err(e) = outcome {
+                    if offset == std::f64::consts::FRAC_PI_2 {
+                        assert!(e.contains("in mode") && e.contains("largest entry"), "{e}");
+                    }
+                }
+            }
+            Err(e) => panic!("{name}: {e}"),
+        }
+    }
 }

@@ -188,7 +188,11 @@ impl Planner<24, 24> for Faulty {
         match call {
             30 | 31 => Err(MpcError::Solver {
                 t,
-                source: SolverError::NonFiniteValueFunction { t },
+                source: SolverError::NonFiniteValueFunction {
+                    t,
+                    mode: ocs::Mode::default(),
+                    largest_lq_entry: f64::NAN,
+                },
             }),
             40 => {
                 let mut p = (*self.inner.plan(t, x)?).clone();

@@ -140,3 +140,35 @@ fn invalid_settings_are_rejected_by_the_constructor() {
         Err(SolverError::Settings(_))
     ));
 }
+
+/// The operating-point start evaluates the held state on a grid of `forward.max_step`: a tiny
+/// step is refused by `forward.max_steps` instead of building 10⁹ points.
+#[test]
+fn an_operating_grid_beyond_max_steps_is_refused() {
+    let problem = Problem::new(ok_toy(), ModeSchedule::single(), 1.0).unwrap();
+    let mut settings = SlqSettings::default();
+    settings.forward.max_step = 1e-9;
+    settings.forward.min_step = 1e-12;
+    let mut solver = Slq::new(settings).unwrap();
+    let hold = |_t: f64, _m: Mode| SVector::<f64, 2>::zeros();
+    let start = std::time::Instant::now();
+    let err = solver
+        .solve_from(
+            &problem,
+            0.0,
+            &SVector::from([1.0]),
+            ocs::Start::Operating(&hold),
+        )
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SolverError::Forward(ocs::IntegratorError::TooManySteps { steps: 100_000, .. })
+        ),
+        "{err:?}"
+    );
+    assert!(
+        start.elapsed().as_secs_f64() < 1.0,
+        "refused up front, not after the grid"
+    );
+}

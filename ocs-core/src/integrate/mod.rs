@@ -23,7 +23,7 @@ use thiserror::Error;
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum IntegratorError {
     /// The adaptive step fell below the minimum step without meeting the tolerance.
-    #[error("step size {h:e} fell below the minimum at t = {t}")]
+    #[error("step size {h:e} fell below the minimum at t = {t:e}")]
     StepSizeTooSmall {
         /// Time reached.
         t: f64,
@@ -31,7 +31,7 @@ pub enum IntegratorError {
         h: f64,
     },
     /// More steps than the limit.
-    #[error("more than {steps} steps needed (stopped at t = {t})")]
+    #[error("more than {steps} steps needed (stopped at t = {t:e})")]
     TooManySteps {
         /// Time reached.
         t: f64,
@@ -39,7 +39,7 @@ pub enum IntegratorError {
         steps: usize,
     },
     /// The state became NaN or infinite.
-    #[error("the state became non-finite at t = {t}")]
+    #[error("the state became non-finite at t = {t:e}")]
     NonFiniteState {
         /// Time of the non-finite state.
         t: f64,

@@ -129,6 +129,46 @@ impl InequalityLq {
             du: DMatrix::zeros(capacity, nu),
         }
     }
+
+    /// A pair of rows that no `(x, u)` can satisfy together, as `(i, j, gap)`.
+    ///
+    /// Rows `i` and `j` contradict when their gradients are opposite, `∇h_i = −c ∇h_j` with
+    /// `c > 0` in both `x` and `u`: then `h_i + c h_j = gap` is the same for every `(x, u)`
+    /// (for rows affine in `(x, u)`, as constant limits are), and `gap < 0` means both cannot
+    /// hold, e.g. `−5 − u ≥ 0` (`u ≤ −5`) next to `u − 5 ≥ 0` (`u ≥ 5`): gap −10. A single row
+    /// with no gradient and a negative value is reported as `(i, i, h_i)`. Rows that depend on
+    /// `(x, u)` in any other way are not judged (their feasible set moves with the state).
+    pub fn contradiction(&self) -> Option<(usize, usize, f64)> {
+        let n = self.count;
+        let grad2 = |i: usize| self.dx.row(i).norm_squared() + self.du.row(i).norm_squared();
+        for i in 0..n {
+            let gi = grad2(i);
+            if gi == 0.0 {
+                if self.value[i] < 0.0 {
+                    return Some((i, i, self.value[i]));
+                }
+                continue;
+            }
+            for j in i + 1..n {
+                let gj = grad2(j);
+                if gj == 0.0 {
+                    continue;
+                }
+                let dot = self.dx.row(i).dot(&self.dx.row(j)) + self.du.row(i).dot(&self.du.row(j));
+                // Opposite directions to rounding: cos = −1.
+                if dot >= 0.0 || (dot * dot - gi * gj).abs() > 1e-12 * gi * gj {
+                    continue;
+                }
+                let c = (gi / gj).sqrt();
+                let gap = self.value[i] + c * self.value[j];
+                let scale = self.value[i].abs() + c * self.value[j].abs();
+                if gap < -1e-9 * (1.0 + scale) {
+                    return Some((i, j, gap));
+                }
+            }
+        }
+        None
+    }
 }
 
 /// Linearised flow map `δẋ = A δx + B δu` around `(x̄, ū)`, plus the flow value itself.
@@ -184,5 +224,62 @@ impl<const NX: usize, const NU: usize> LqPoint<NX, NU> {
             state_eq: StateEqualityLq::default(),
             ineq: InequalityLq::new(inequality_capacity, NX, NU),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::InequalityLq;
+
+    /// Rows `value + dx·x + du·u ≥ 0` from `(value, dx, du)` triples, 2 states and 2 inputs.
+    fn rows(r: &[(f64, [f64; 2], [f64; 2])]) -> InequalityLq {
+        let mut lin = InequalityLq::new(r.len(), 2, 2);
+        lin.count = r.len();
+        for (i, (v, dx, du)) in r.iter().enumerate() {
+            lin.value[i] = *v;
+            for j in 0..2 {
+                lin.dx[(i, j)] = dx[j];
+                lin.du[(i, j)] = du[j];
+            }
+        }
+        lin
+    }
+
+    #[test]
+    fn a_lower_limit_above_the_upper_one_is_a_contradiction() {
+        // u₁ ≤ 1 and 2u₁ ≥ 6 (scaled row): 1·h₀ + 0.5·h₁ = 1 − 3 = −2 at any u.
+        let lin = rows(&[
+            (0.0, [0.0, 0.0], [1.0, 0.0]),        // u₀ ≥ 0: unrelated
+            (1.0 - 0.5, [0.0, 0.0], [0.0, -1.0]), // 1 − u₁ ≥ 0, evaluated at u₁ = 0.5
+            (1.0 - 6.0, [0.0, 0.0], [0.0, 2.0]),  // 2u₁ − 6 ≥ 0, at u₁ = 0.5
+        ]);
+        let (i, j, gap) = lin.contradiction().unwrap();
+        assert_eq!((i, j), (1, 2));
+        assert!((gap - (-2.0)).abs() < 1e-12, "{gap}");
+    }
+
+    #[test]
+    fn feasible_or_state_dependent_limits_are_not_judged() {
+        // Opposite in u but the state enters only one row: the set moves with x.
+        let moving = rows(&[
+            (-1.0, [1.0, 0.0], [-1.0, 0.0]),
+            (-1.0, [0.0, 0.0], [1.0, 0.0]),
+        ]);
+        assert_eq!(moving.contradiction(), None);
+        // A box 0 ≤ u₀ ≤ 0 (zero width) is feasible.
+        let zero_width = rows(&[
+            (0.0, [0.0, 0.0], [1.0, 0.0]),
+            (0.0, [0.0, 0.0], [-1.0, 0.0]),
+        ]);
+        assert_eq!(zero_width.contradiction(), None);
+        // A friction-cone pair is not opposite.
+        let cone = rows(&[
+            (1.0, [0.0, 0.0], [-1.0, 0.7]),
+            (1.0, [0.0, 0.0], [1.0, 0.7]),
+        ]);
+        assert_eq!(cone.contradiction(), None);
+        // A constant negative row is.
+        let constant = rows(&[(-0.5, [0.0, 0.0], [0.0, 0.0])]);
+        assert_eq!(constant.contradiction(), Some((0, 0, -0.5)));
     }
 }

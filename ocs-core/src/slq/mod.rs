@@ -30,7 +30,8 @@ pub use settings::{
 
 use crate::integrate::{IntegrationStats, Integrator, IntegratorError};
 use crate::problem::{
-    CostQuadratic, LqPoint, Mode, ModelError, Problem, SwitchedSystem, TerminalQuadratic,
+    CostQuadratic, InequalityLq, LqPoint, Mode, ModelError, Problem, SwitchedSystem,
+    TerminalQuadratic,
 };
 use crate::trajectory::{FinalValue, InputProjection, Policy, Trajectory, ValueFunction};
 use backward::backward_pass;
@@ -114,10 +115,37 @@ pub enum SolverError {
         mode: Mode,
     },
     /// The value function became NaN or infinite.
-    #[error("the value function is not finite at t = {t}")]
+    #[error(
+        "the value function is not finite at t = {t:e} in mode {mode:?}; the largest entry of \
+         the projected LQ model there is {largest_lq_entry:e} (a huge one means an \
+         ill-conditioned model, e.g. an Euler-angle singularity)"
+    )]
     NonFiniteValueFunction {
         /// Time.
         t: f64,
+        /// The mode at `t`.
+        mode: Mode,
+        /// `max |entry|` of the projected LQ data (Ã, B, Q̃, …) at the grid point at `t`.
+        largest_lq_entry: f64,
+    },
+    /// Two inequality rows that no state and input satisfy together (opposite gradients
+    /// whose combination `h_i + c h_j` is a negative constant, e.g. a lower limit above the
+    /// upper one), or one row that is a negative constant ([`InequalityLq::contradiction`]).
+    #[error(
+        "the inequalities are infeasible at t = {t:e} in mode {mode:?}: rows {first} and \
+         {second} cannot both hold for any state and input (h_{first} + c h_{second} = {gap:e})"
+    )]
+    InfeasibleInequalities {
+        /// The first grid time of the mode where it was found.
+        t: f64,
+        /// The mode.
+        mode: Mode,
+        /// One row.
+        first: usize,
+        /// The other (equal to `first` for a negative constant row).
+        second: usize,
+        /// `h_first + c h_second < 0`, the same at every `(x, u)`.
+        gap: f64,
     },
 }
 
@@ -313,6 +341,8 @@ struct Workspace<const NX: usize, const NU: usize> {
     /// Constraint values for the multiplier update.
     g2: SVector<f64, NX>,
     h: DVector<f64>,
+    /// Linearised inequalities for the feasibility check of the initial nominal.
+    feasibility: InequalityLq,
     state_capacity: usize,
 }
 
@@ -344,6 +374,7 @@ impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
             multipliers: Multipliers::new(state_capacity, inequality_capacity),
             g2: SVector::zeros(),
             h: DVector::zeros(inequality_capacity),
+            feasibility: InequalityLq::new(inequality_capacity, NX, NU),
             state_capacity,
         }
     }
@@ -606,6 +637,36 @@ fn input_projection(settings: &SlqSettings) -> InputProjection {
     }
 }
 
+/// Refuses inequalities that no state and input can satisfy (e.g. a lower limit above the
+/// upper one), checked at the first grid point of each mode of the initial nominal `traj`:
+/// no iteration could repair them, and the projection would quietly return a violating plan.
+fn check_feasibility<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    traj: &Trajectory<NX, NU>,
+    lin: &mut InequalityLq,
+) -> Result<(), SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    for k in 0..traj.len() {
+        if k > 0 && traj.modes[k] == traj.modes[k - 1] {
+            continue;
+        }
+        let (t, mode) = (traj.times[k], traj.modes[k]);
+        sys.inequality_linear(mode, t, &traj.states[k], &traj.inputs[k], lin)?;
+        if let Some((first, second, gap)) = lin.contradiction() {
+            return Err(SolverError::InfeasibleInequalities {
+                t,
+                mode,
+                first,
+                second,
+                gap,
+            });
+        }
+    }
+    Ok(())
+}
+
 /// The search direction of one iteration: LQ model, backward pass, controller update.
 struct Direction {
     lq_ms: f64,
@@ -696,6 +757,7 @@ where
         }
     }
     sol.policy.set_projection(projection);
+    check_feasibility(sys, &ws.nominal.traj, &mut ws.feasibility)?;
 
     let w_merit = settings.constraint_merit_weight;
     sol.iterations.clear();

@@ -64,6 +64,43 @@ pub struct ProjectedLq<const NX: usize, const NU: usize> {
     pub bias: SVector<f64, NX>,
 }
 
+impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
+    /// `max |entry|` over all the data (NaN if any entry is NaN), for error messages.
+    pub fn largest_entry(&self) -> f64 {
+        let m = |it: &mut dyn Iterator<Item = &f64>| {
+            it.fold(0.0_f64, |a, &v| {
+                if v.is_nan() || a.is_nan() {
+                    f64::NAN
+                } else {
+                    a.max(v.abs())
+                }
+            })
+        };
+        [
+            m(&mut self.a.iter()),
+            m(&mut self.b.iter()),
+            m(&mut self.q.iter()),
+            m(&mut self.qv.iter()),
+            m(&mut self.pt.iter()),
+            m(&mut self.r.iter()),
+            m(&mut self.w.iter()),
+            m(&mut self.c.iter()),
+            m(&mut self.e.iter()),
+            m(&mut self.cre.iter()),
+            m(&mut std::iter::once(&self.ere)),
+            m(&mut self.bias.iter()),
+        ]
+        .into_iter()
+        .fold(0.0, |a, v| {
+            if v.is_nan() || a.is_nan() {
+                f64::NAN
+            } else {
+                a.max(v)
+            }
+        })
+    }
+}
+
 impl<const NX: usize, const NU: usize> Default for ProjectedLq<NX, NU> {
     fn default() -> Self {
         Self {

@@ -472,7 +472,16 @@ where
     for seg in 0..horizon.segments() {
         let (a, b, switch_at_end, mode) = horizon.segment(seg);
         segment_starts.push(traj.len());
-        let steps = ((b - a) / settings.forward.max_step).ceil().max(1.0) as usize;
+        // The held state is evaluated on a grid of `forward.max_step`, bounded like any
+        // integration by `forward.max_steps` (a tiny step would build a huge grid).
+        let steps = ((b - a) / settings.forward.max_step).ceil().max(1.0);
+        if steps > settings.forward.max_steps as f64 {
+            return Err(SolverError::Forward(IntegratorError::TooManySteps {
+                t: a,
+                steps: settings.forward.max_steps,
+            }));
+        }
+        let steps = steps as usize;
         for i in 0..=steps {
             let t = if i == steps {
                 b

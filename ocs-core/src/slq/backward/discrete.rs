@@ -41,6 +41,7 @@
 //! each segment costs about six `NX³` products, about one and a half evaluations of the
 //! continuous right-hand side, where the adaptive Dormand–Prince pass takes six or more.
 
+use super::non_finite_value;
 use crate::integrate::{IntegrationStats, OdeState};
 use crate::problem::{SwitchedSystem, TerminalQuadratic};
 use crate::slq::riccati::{ProjectedLq, RiccatiState};
@@ -386,7 +387,7 @@ where
             }
             d0.assign(&proj[k - 1]);
             if !discrete_step(d0, d1, mid, h, y, f0, f1, y1) {
-                return Err(SolverError::NonFiniteValueFunction { t: times[k - 1] });
+                return Err(non_finite_value(traj, proj, times[k - 1]));
             }
             std::mem::swap(d0, d1);
             have_hi = true;
@@ -394,7 +395,7 @@ where
             stats.evaluations += 4;
         }
         if !y.is_finite() {
-            return Err(SolverError::NonFiniteValueFunction { t: times[k - 1] });
+            return Err(non_finite_value(traj, proj, times[k - 1]));
         }
     }
     Ok(stats)

@@ -19,10 +19,28 @@ pub(crate) mod sequential;
 use super::{BackwardForm, SlqSettings, SolverError, Workspace};
 use crate::integrate::IntegrationStats;
 use crate::problem::SwitchedSystem;
-use crate::slq::riccati::RiccatiState;
-use crate::trajectory::ValueFunction;
+use crate::slq::riccati::{ProjectedLq, RiccatiState};
+use crate::trajectory::{Trajectory, ValueFunction};
 use partitioned as fastslq;
 pub(crate) use sequential::backward_range;
+
+/// [`SolverError::NonFiniteValueFunction`] at time `t` of the nominal `traj`, naming the mode
+/// and the size of the projected LQ data `proj` (indexed like `traj`) at the grid point there.
+pub(crate) fn non_finite_value<const NX: usize, const NU: usize>(
+    traj: &Trajectory<NX, NU>,
+    proj: &[ProjectedLq<NX, NU>],
+    t: f64,
+) -> SolverError {
+    let n = traj.times.len().min(proj.len());
+    let k = traj.times[..n]
+        .partition_point(|&s| s < t)
+        .min(n.saturating_sub(1));
+    SolverError::NonFiniteValueFunction {
+        t,
+        mode: traj.modes.get(k).copied().unwrap_or_default(),
+        largest_lq_entry: proj.get(k).map_or(f64::NAN, ProjectedLq::largest_entry),
+    }
+}
 
 /// The backward pass over the whole grid, sequential or partitioned (from `previous`, the
 /// last recorded value function), starting from `end` at the final time; completes `s₀`

@@ -2,6 +2,7 @@
 //! time to the start, integrated by the adaptive integrator of `SlqSettings::backward` across
 //! grid segments (the projected LQ data linear in time inside each segment).
 
+use super::non_finite_value;
 use crate::integrate::{hermite, IntegrationStats, Integrator, IntegratorError, OdeState, Step};
 use crate::problem::{SwitchedSystem, TerminalQuadratic};
 use crate::slq::riccati::{riccati_rhs, ProjectedLq, RiccatiState};
@@ -52,7 +53,7 @@ where
                 add_terminal(y, k - 1, term);
             }
             if !y.is_finite() {
-                return Err(SolverError::NonFiniteValueFunction { t: times[k - 1] });
+                return Err(non_finite_value(traj, proj, times[k - 1]));
             }
             k -= 1;
             continue;
@@ -107,15 +108,15 @@ where
                 },
             )
             .map_err(|e| match e {
-                IntegratorError::NonFiniteState { t } => SolverError::NonFiniteValueFunction { t },
+                IntegratorError::NonFiniteState { t } => non_finite_value(traj, proj, t),
                 other => SolverError::Backward(other),
             })?;
         if let Some(t) = bad {
-            return Err(SolverError::NonFiniteValueFunction { t });
+            return Err(non_finite_value(traj, proj, t));
         }
         y.s_mat = (y.s_mat + y.s_mat.transpose()) * 0.5;
         if !y.is_finite() {
-            return Err(SolverError::NonFiniteValueFunction { t: times[j] });
+            return Err(non_finite_value(traj, proj, times[j]));
         }
         head[j - lo] = y;
         k = j;
