@@ -2,7 +2,9 @@
 //!
 //! Every case runs in its own thread under `catch_unwind` with a time bound
 //! ([`guarded`]), and asserts: no panic, no hang, no non-finite `Ok`, and for solves that
-//! succeed the answer's invariants (cost, trajectory, policy and constraint ISEs finite).
+//! succeed the answer's invariants (cost, trajectory, policy and constraint ISEs finite; the
+//! policy replays to the reported cost; with the projection method the inputs meet the
+//! inequalities, [`check_consistency`]).
 //!
 //! Classes (weights of the total case count): schedules (TOML and `new`), solver settings
 //! (TOML), gaits and gait schedules (TOML, queries far out), URDF text mutations of HyQ,
@@ -21,8 +23,8 @@
 //! by weight.) Failing inputs are shrunk and their seeds kept in
 //! `tests/bad_input.proptest-regressions`, which is committed.
 //!
-//! Tests for solver bugs not fixed yet are `#[ignore]`d with the reason; run them with
-//! `cargo test --release --test bad_input -- --ignored`.
+//! A solver bug found here and not fixed yet gets an `#[ignore]`d test with the reason (none
+//! today); run such tests with `cargo test --release --test bad_input -- --ignored`.
 
 use ocs::models::legged::HYQ_URDF;
 use ocs::models::legged::{Gait, GaitSchedule, Leg, LegFrames, QuadrupedKinematics, UrdfRobot};
@@ -147,6 +149,45 @@ fn check_solution<const NX: usize, const NU: usize>(s: &Solution<NX, NU>) -> Res
             s.status, s.cost, s.merit, s.ise_state_input, s.ise_state
         ))
     }
+}
+
+/// A successful solve's answer is what it says: replaying its policy gives its cost (to 1e-6
+/// relative), and with the projection method its inputs meet the inequalities (to 1e-6; the
+/// models here have inequalities affine in `u`, which one projection pass meets exactly).
+fn check_consistency<Sys, const NX: usize, const NU: usize>(
+    problem: &Problem<Sys>,
+    settings: &SlqSettings,
+    x0: &SVector<f64, NX>,
+    s: &Solution<NX, NU>,
+) -> Result<(), String>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let replay = ocs::replay(problem, settings, None, 0.0, x0, &s.policy)
+        .map_err(|e| format!("Ok({:?}) whose policy does not replay: {e}", s.status))?;
+    if (replay.cost - s.cost).abs() > 1e-6 * (1.0 + s.cost.abs()) {
+        return Err(format!(
+            "Ok({:?}) with cost {} but its policy replays to {}",
+            s.status, s.cost, replay.cost
+        ));
+    }
+    if matches!(settings.inequality, InequalityMethod::Projection { .. }) {
+        let sys = &problem.system;
+        let mut h = ocs::nalgebra::DVector::zeros(sys.capacities().inequality);
+        let t = &s.trajectory;
+        for k in 0..t.len() {
+            let n = sys
+                .inequality(t.modes[k], t.times[k], &t.states[k], &t.inputs[k], &mut h)
+                .map_err(|e| e.to_string())?;
+            if let Some(v) = h.iter().take(n).find(|&&v| v < -1e-6) {
+                return Err(format!(
+                    "Ok({:?}) whose trajectory violates an inequality by {v:e} at t = {}",
+                    s.status, t.times[k]
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -647,11 +688,16 @@ where
         Ok(s) => s,
         Err(e) => return Err(format!("valid settings refused: {e}")),
     };
-    match solver.solve(&problem, 0.0, &SVector::from(x0), warm.as_ref()) {
+    let x0 = SVector::from(x0);
+    let settings = solver.settings().clone();
+    match solver.solve(&problem, 0.0, &x0, warm.as_ref()) {
         Ok(_) if !x0.iter().all(|v| v.is_finite()) => {
             Err(format!("Ok from the non-finite state {x0:?}"))
         }
-        Ok(sol) => check_solution(sol),
+        Ok(sol) => {
+            check_solution(sol)?;
+            check_consistency(&problem, &settings, &x0, sol)
+        }
         Err(e) => {
             assert!(!e.to_string().is_empty());
             Ok(())

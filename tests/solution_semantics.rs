@@ -54,6 +54,12 @@ fn the_cartpole_policy_replays_its_trajectory() {
             inequality: InequalityMethod::relaxed_barrier(),
             ..SlqSettings::default()
         },
+        // FastSLQ's rollouts restart at the partition boundaries (4 equal partitions here,
+        // not at the switches): the replay restarts there too.
+        SlqSettings {
+            hessian: HessianApproximation::GaussNewton,
+            ..SlqSettings::fast()
+        },
     ] {
         let mut solver = Slq::new(settings.clone()).unwrap();
         let sol = solver.solve(&problem, 0.0, &x0, None).unwrap().clone();

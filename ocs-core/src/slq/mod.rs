@@ -1164,9 +1164,12 @@ where
     let sys = &problem.system;
     let mut breaks = Vec::new();
     let mut starts = Vec::new();
+    // The solve's breaks, FastSLQ's partition boundaries included: its rollouts restart
+    // there, so the replay takes the same integrator steps and is the solve's rollout, not
+    // one within the integrator's tolerance of it.
     fastslq::plan(
         &settings.partitions,
-        false,
+        settings.backward_pass == BackwardPass::Partitioned,
         problem.schedule(),
         t0,
         tf,
