@@ -9,6 +9,8 @@ struct Toy {
     a: f64,
     input_weight: f64,
     duplicate_constraint: bool,
+    /// The running cost is NaN where `x` exceeds this.
+    nan_cost_above: f64,
 }
 
 #[ocs::system(states = 1, inputs = 2)]
@@ -25,7 +27,12 @@ impl Toy {
     }
     #[running_cost]
     fn cost<S: Scalar>(&self, _m: Mode, _t: f64, x: &SVector<S, 1>, u: &SVector<S, 2>) -> S {
-        (x[0] * x[0] + (u[0] * u[0] + u[1] * u[1]) * self.input_weight) * 0.5
+        let broken = if x[0].value() > self.nan_cost_above {
+            f64::NAN
+        } else {
+            0.0
+        };
+        (x[0] * x[0] + (u[0] * u[0] + u[1] * u[1]) * self.input_weight) * 0.5 + broken
     }
     #[state_input_equality]
     fn g<S: Scalar>(
@@ -57,6 +64,7 @@ fn ok_toy() -> Toy {
         a: 0.0,
         input_weight: 1.0,
         duplicate_constraint: false,
+        nan_cost_above: f64::INFINITY,
     }
 }
 
@@ -97,6 +105,30 @@ fn a_diverging_initial_rollout_is_a_forward_pass_error() {
     let err = solve(toy, ModeSchedule::single(), 0.0, 5.0, 1.0).unwrap_err();
     assert!(matches!(err, SolverError::Forward(_)), "{err:?}");
     println!("{err}");
+}
+
+/// `ẋ = x²` from 1 reaches 2 at t = 0.5, where the cost turns NaN: the error names the
+/// running cost, the time and the mode, not a non-finite state.
+#[test]
+fn a_nan_running_cost_names_the_function_time_and_mode() {
+    let toy = Toy {
+        a: 1.0,
+        nan_cost_above: 2.0,
+        ..ok_toy()
+    };
+    let err = solve(toy, ModeSchedule::constant(Mode(4)), 0.0, 0.9, 1.0).unwrap_err();
+    match &err {
+        SolverError::Model(ocs::ModelError::NonFinite {
+            function: "running_cost",
+            t,
+            mode: Mode(4),
+        }) => assert!((0.45..0.55).contains(t), "t = {t}"),
+        other => panic!("expected the running cost named, got {other:?}"),
+    }
+    assert!(
+        err.to_string().contains("running_cost is not finite"),
+        "{err}"
+    );
 }
 
 #[test]

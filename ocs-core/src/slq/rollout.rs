@@ -193,6 +193,11 @@ impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
     }
 }
 
+/// A model function's non-finite value at a finite state, as the solver's error.
+fn non_finite(function: &'static str, t: f64, mode: Mode) -> SolverError {
+    SolverError::Model(ModelError::NonFinite { function, t, mode })
+}
+
 /// The relaxed barrier `B(h)` and its first two derivatives (see [`InequalityMethod`]).
 #[inline]
 pub(crate) fn relaxed_barrier(h: f64, delta: f64) -> (f64, f64, f64) {
@@ -365,6 +370,16 @@ where
                 }
                 dy.x = sys.flow(mode, t, &y.x, &u);
                 dy.cost = sys.running_cost(mode, t, &y.x, &u);
+                // At a finite state, name the function that broke (the integrator alone would
+                // only see a non-finite state at the trial step's end).
+                if y.x.iter().all(|v| v.is_finite()) {
+                    if !dy.x.iter().all(|v| v.is_finite()) {
+                        return Err(non_finite("flow", t, mode));
+                    }
+                    if !dy.cost.is_finite() {
+                        return Err(non_finite("running_cost", t, mode));
+                    }
+                }
                 let n1 = sys.state_input_equality(mode, t, &y.x, &u, &mut g1)?;
                 dy.ise1 = g1.rows(0, n1).norm_squared();
                 let n2 = sys.state_equality(mode, t, &y.x, &mut g2)?;
@@ -490,6 +505,9 @@ where
             };
             let u = input(t, mode);
             let l = sys.running_cost(mode, t, x0, &u);
+            if !l.is_finite() {
+                return Err(non_finite("running_cost", t, mode));
+            }
             let n1 = sys.state_input_equality(mode, t, x0, &u, &mut g1)?;
             let n2 = sys.state_equality(mode, t, x0, &mut g2)?;
             let mut bar = 0.0;
