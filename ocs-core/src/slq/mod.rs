@@ -83,8 +83,13 @@ pub enum SolverError {
     #[error("forward pass: {0}")]
     Forward(#[from] IntegratorError),
     /// The backward pass failed to integrate.
-    #[error("backward pass: {0}")]
-    Backward(IntegratorError),
+    #[error("backward pass in mode {mode:?}: {source}")]
+    Backward {
+        /// The integrator's error (its time is where the pass stopped).
+        source: IntegratorError,
+        /// The mode at that time.
+        mode: Mode,
+    },
     /// A model function failed.
     #[error(transparent)]
     Model(#[from] ModelError),
@@ -1098,7 +1103,7 @@ where
                     mismatch,
                 });
             }
-            Err(SolverError::NonFiniteValueFunction { .. } | SolverError::Backward(_))
+            Err(SolverError::NonFiniteValueFunction { .. } | SolverError::Backward { .. })
                 if *partitioned || *hamiltonian =>
             {
                 let ms = clock.elapsed().as_secs_f64() * 1e3;

@@ -109,7 +109,19 @@ where
             )
             .map_err(|e| match e {
                 IntegratorError::NonFiniteState { t } => non_finite_value(traj, proj, t),
-                other => SolverError::Backward(other),
+                other => {
+                    let t = match other {
+                        IntegratorError::StepSizeTooSmall { t, .. }
+                        | IntegratorError::TooManySteps { t, .. }
+                        | IntegratorError::Diverged { t, .. } => t,
+                        _ => times[j],
+                    };
+                    let i = times[j..=k].partition_point(|&s| s < t) + j;
+                    SolverError::Backward {
+                        source: other,
+                        mode: traj.modes[i.min(k)],
+                    }
+                }
             })?;
         if let Some(t) = bad {
             return Err(non_finite_value(traj, proj, t));
