@@ -32,7 +32,7 @@ pub mod task;
 
 pub use buffer::{PolicyBuffer, Stamped};
 pub use controller::Controller;
-pub use mpc::{extend_policy, feedback_corrected, GaitedSystem, Mpc, MpcError, Plan};
+pub use mpc::{extend_policy, feedback_corrected, GaitedSystem, Mpc, MpcError, PhaseMs, Plan};
 pub use plant::{HyqPlant, HyqPlantSettings, Noise, Plant, PlantError, Push, StepReport};
 pub use report::{write_report, ReportError};
 pub use runtime::{fallen, run, CallLog, Clock, RunLog, RunOptions, StepLog};

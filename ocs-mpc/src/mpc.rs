@@ -208,6 +208,41 @@ pub struct Plan<const NX: usize, const NU: usize> {
     /// Whether the LQR terminal value was in the problem (false: the model's terminal cost
     /// only, because it is off or the CARE had no stabilising solution for this horizon).
     pub lqr_terminal: bool,
+    /// Where the solve spent its time, by phase (the paper's Fig. 8).
+    pub phase_ms: PhaseMs,
+}
+
+/// Wall time of one call's solve by phase of Algorithm 1 \[ms\], summed over its iterations:
+/// the paper's Fig. 8. The rest of `Plan::solve_ms` is the horizon, terminal value and warm
+/// start set-up.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PhaseMs {
+    /// The rollout of the first nominal (the warm start's feedback-corrected rollout). Later
+    /// nominals are accepted line-search candidates, counted under `line_search`.
+    pub forward: f64,
+    /// LQ approximation and its projection.
+    pub lq: f64,
+    /// Backward pass (Riccati) and controller update.
+    pub backward: f64,
+    /// Line search (the candidate rollouts).
+    pub line_search: f64,
+}
+
+impl PhaseMs {
+    /// The phases of a solve's iteration log (each counted once: an iteration's `forward_ms`
+    /// after the first is the previous line search's accepted candidate).
+    pub fn of(iterations: &[ocs_core::IterationLog]) -> Self {
+        let first = Self {
+            forward: iterations.first().map_or(0.0, |it| it.forward_ms),
+            ..Self::default()
+        };
+        iterations.iter().fold(first, |a, it| Self {
+            forward: a.forward,
+            lq: a.lq + it.lq_ms,
+            backward: a.backward + it.backward_ms,
+            line_search: a.line_search + it.line_search_ms,
+        })
+    }
 }
 
 impl<const NX: usize, const NU: usize> Plan<NX, NU> {
@@ -465,6 +500,7 @@ where
             fallbacks: last_it.fallbacks,
             solve_ms: clock.elapsed().as_secs_f64() * 1e3,
             lqr_terminal,
+            phase_ms: PhaseMs::of(&sol.iterations),
         };
         if !plan.is_finite() {
             return Err(MpcError::NonFinitePlan { t });

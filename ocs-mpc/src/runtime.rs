@@ -21,7 +21,7 @@
 
 use crate::buffer::PolicyBuffer;
 use crate::controller::Controller;
-use crate::mpc::{MpcError, Plan};
+use crate::mpc::{MpcError, PhaseMs, Plan};
 use crate::plant::{Plant, PlantError};
 use crate::settings::MpcSettings;
 use crate::task::Planner;
@@ -91,6 +91,8 @@ pub struct CallLog {
     pub lqr_terminal: bool,
     /// The solver's downgrades in the last iteration.
     pub fallbacks: ocs_core::Fallbacks,
+    /// The solve's time by phase (zero for a failed call).
+    pub phase_ms: PhaseMs,
     /// The failure, if the call failed.
     pub error: Option<MpcError>,
 }
@@ -163,6 +165,7 @@ fn call_log(
             partitioned: p.partitioned,
             lqr_terminal: p.lqr_terminal,
             fallbacks: p.fallbacks,
+            phase_ms: p.phase_ms,
             error: None,
         },
         Err(e) => CallLog {
@@ -178,6 +181,7 @@ fn call_log(
             partitioned: false,
             lqr_terminal: false,
             fallbacks: ocs_core::Fallbacks::default(),
+            phase_ms: PhaseMs::default(),
             error: Some(e.clone()),
         },
     }

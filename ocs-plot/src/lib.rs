@@ -368,9 +368,146 @@ fn draw_panel(
     Ok(())
 }
 
+/// One group of a [`bar_chart`]: a legend label and one value per category.
+pub struct BarGroup<'a> {
+    /// Legend label.
+    pub label: &'a str,
+    /// One value per category (non-finite values draw no bar).
+    pub values: &'a [f64],
+}
+
+/// A grouped bar chart into an SVG file: one cluster per category, one bar per group in it
+/// (e.g. the time of each solver phase, one bar per configuration), a y axis from zero and a
+/// legend right of the axes.
+pub fn bar_chart(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    categories: &[&str],
+    groups: &[BarGroup<'_>],
+) -> Result<(), PlotError> {
+    let err = |e: &dyn std::fmt::Display| PlotError {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    if categories.is_empty() || groups.is_empty() {
+        return Err(err(&"no categories or no groups"));
+    }
+    if let Some(g) = groups.iter().find(|g| g.values.len() != categories.len()) {
+        return Err(err(&format!(
+            "group `{}` has {} values for {} categories",
+            g.label,
+            g.values.len(),
+            categories.len()
+        )));
+    }
+    let top = groups
+        .iter()
+        .flat_map(|g| g.values.iter().copied())
+        .filter(|v| v.is_finite())
+        .fold(0.0_f64, f64::max);
+    let top = if top > 0.0 { top * 1.1 } else { 1.0 };
+    let draw = || -> DrawResult {
+        let root = SVGBackend::new(path, (900, 420)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let body = if title.is_empty() {
+            root.clone()
+        } else {
+            root.titled(title, ("sans-serif", 22))?
+        };
+        let (w, _) = body.dim_in_pixel();
+        let (plot, legend) = body.split_horizontally(w as i32 - LEGEND_WIDTH);
+        let n = categories.len() as f64;
+        let mut chart = ChartBuilder::on(&plot)
+            .margin(8)
+            .x_label_area_size(38)
+            .y_label_area_size(72)
+            .build_cartesian_2d(0.0..n, 0.0..top)?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(0)
+            .y_desc(y_label)
+            .light_line_style(WHITE.mix(0.0))
+            .draw()?;
+        let width = 0.8 / groups.len() as f64;
+        for (gi, g) in groups.iter().enumerate() {
+            chart.draw_series(g.values.iter().enumerate().filter_map(|(ci, &v)| {
+                let x = ci as f64 + 0.1 + gi as f64 * width;
+                v.is_finite()
+                    .then(|| Rectangle::new([(x, 0.0), (x + width * 0.9, v)], pick(gi).filled()))
+            }))?;
+        }
+        let font = ("sans-serif", 14).into_font();
+        for (ci, name) in categories.iter().enumerate() {
+            let (px, py) = chart.backend_coord(&(ci as f64 + 0.5, 0.0));
+            let (ox, oy) = plot.get_base_pixel();
+            let at = (px - ox - 4 * name.chars().count() as i32, py - oy + 8);
+            plot.draw(&Text::new(name.to_string(), at, font.clone()))?;
+        }
+        for (gi, g) in groups.iter().enumerate() {
+            let y = 18 + 22 * gi as i32;
+            legend.draw(&Rectangle::new(
+                [(6, y - 6), (26, y + 6)],
+                pick(gi).filled(),
+            ))?;
+            legend.draw(&Text::new(g.label.to_string(), (32, y - 8), font.clone()))?;
+        }
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| err(&e))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_bar_chart_names_its_categories_and_groups_and_refuses_ragged_data() {
+        let dir = std::env::temp_dir().join(format!("ocs-plot-bars-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bars.svg");
+        let cats = ["forward", "LQ", "backward"];
+        bar_chart(
+            &path,
+            "phases",
+            "time [ms]",
+            &cats,
+            &[
+                BarGroup {
+                    label: "SLQ, 1 thread",
+                    values: &[1.0, 4.0, 2.5],
+                },
+                BarGroup {
+                    label: "FastSLQ, 2 threads",
+                    values: &[1.0, f64::NAN, 1.5],
+                },
+            ],
+        )
+        .unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        for s in cats
+            .iter()
+            .chain(&["SLQ, 1 thread", "FastSLQ, 2 threads", "time [ms]"])
+        {
+            assert!(svg.contains(s), "{s} missing");
+        }
+        // 5 finite bars + 2 legend swatches, each a filled rect.
+        assert!(svg.matches("<rect").count() >= 7);
+        let ragged = bar_chart(
+            &path,
+            "",
+            "y",
+            &cats,
+            &[BarGroup {
+                label: "short",
+                values: &[1.0],
+            }],
+        );
+        assert!(ragged.unwrap_err().to_string().contains("1 values for 3"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn a_figure_with_every_element_is_written() {
