@@ -11,6 +11,7 @@
 use nalgebra::{DVector, SMatrix, SVector, Vector3};
 use num_dual::Dual64;
 use ocs_core::{check_derivatives, EvalPoint, LqPoint, Mode, SwitchedSystem};
+use ocs_models::legged::hyq::{PlannedStep, StepPlan};
 use ocs_models::legged::{
     composite_inertia_rate, euler, ContactFlags, Gait, GaitPhase, GaitSchedule, Hyq, HyqSettings,
     HyqWeights, Leg, SwingProfile, HYQ_INEQUALITY_CAPACITY,
@@ -132,6 +133,81 @@ fn lq_difference(a: &LqPoint<24, 24>, b: &LqPoint<24, 24>) -> Vec<(&'static str,
         ("L_uu", worst(&a.cost.duu, &b.cost.duu, 24)),
         ("L_xu", worst(&a.cost.dxu, &b.cost.dxu, 24)),
     ]
+}
+
+/// HyQ with swing-foot tracking and the stance load ramp ([`HyqSettings::walking`]), trotting
+/// from standing (stance until 0.4 s), with a planned step for every swing before 2 s.
+fn walking_model() -> Hyq {
+    let gait = GaitSchedule::periodic(Gait::stance(), 0.0)
+        .and_then(|s| s.then(0.4, Gait::trot()))
+        .unwrap();
+    let mut hyq = Hyq::with_settings(HyqSettings::walking())
+        .unwrap()
+        .with_gait_schedule(gait.clone());
+    let mut plan = StepPlan::default();
+    for leg in Leg::ALL {
+        let mut t = 0.0;
+        while t < 2.0 {
+            match gait.swing_interval(leg, t) {
+                Some((lo, td)) if td.is_finite() => {
+                    let k = plan.legs[leg.index()].len() as f64;
+                    plan.legs[leg.index()].push(PlannedStep {
+                        lift_off: lo,
+                        touch_down: td,
+                        step: [0.05 + 0.01 * k, -0.03 + 0.02 * leg.index() as f64],
+                    });
+                    t = td + 1e-3;
+                }
+                _ => t += 0.05,
+            }
+        }
+    }
+    assert!(plan.legs.iter().all(|l| l.len() >= 2), "{plan:?}");
+    hyq.set_step_plan(plan);
+    hyq
+}
+
+#[test]
+fn both_models_implement_swing_tracking_and_the_load_ramp() {
+    let hyq = walking_model();
+    let pts = random_points(&hyq, &all_modes(), 6, 14);
+    assert_blocks("Hyq walking", &hyq, &pts);
+    assert_blocks("HyqReference walking", &hyq.reference(), &pts);
+    let reference = hyq.reference();
+    let (mut fast, mut slow) = (hyq.create_lq_point(), reference.create_lq_point());
+    let mut worst: f64 = 0.0;
+    let mut tracked_rows = 0;
+    for p in &pts {
+        hyq.lq_model(p.mode, p.t, &p.x, &p.u, &mut fast).unwrap();
+        reference
+            .lq_model(p.mode, p.t, &p.x, &p.u, &mut slow)
+            .unwrap();
+        assert_eq!(fast.state_input_eq.count, slow.state_input_eq.count);
+        let swing = 4 - ContactFlags::from_mode(p.mode).stance_count();
+        assert_eq!(
+            fast.state_input_eq.count,
+            12 + 3 * swing,
+            "mode {:?}",
+            p.mode
+        );
+        tracked_rows += 2 * swing;
+        for (block, e) in lq_difference(&fast, &slow) {
+            assert!(e <= AGREE_TOL, "block {block}: {e:e}");
+            worst = worst.max(e);
+        }
+    }
+    println!(
+        "walking: fast vs reference over {} points: {worst:e}",
+        pts.len()
+    );
+    assert!(tracked_rows > 0);
+    // The ramp (in both costs, compared above): 0.1 s before the first lift-off u_d has moved
+    // part of the lifting RF's load onto the staying LF, not all of it.
+    let ud = hyq.desired_input(Mode(0b1111), 0.3);
+    let weight = hyq.mass() * 9.81;
+    let (lf, rf) = (ud[2], ud[5]);
+    assert!(lf > 0.3 * weight && lf < 0.49 * weight, "LF {lf} N");
+    assert!(rf > 0.01 * weight && rf < 0.2 * weight, "RF {rf} N");
 }
 
 #[test]
@@ -608,6 +684,12 @@ fn weights_and_settings_round_trip_through_toml() {
     let file = concat!(env!("CARGO_MANIFEST_DIR"), "/data/hyq/task.toml");
     let settings = HyqSettings::from_toml_file(file).unwrap();
     assert_eq!(settings, HyqSettings::default());
+    // The file lists every field (so that it documents them all).
+    let listed: toml::Table = toml::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+    let all: toml::Table = toml::from_str(&settings.to_toml_string()).unwrap();
+    for key in all.keys() {
+        assert!(listed.contains_key(key), "task.toml does not list `{key}`");
+    }
     assert_eq!(
         HyqSettings::from_toml_str(&settings.to_toml_string()).unwrap(),
         settings

@@ -82,8 +82,8 @@
 //! (lift-off point to foothold, [`StepPlan`], set by a planner such as the MPC; `Δ = 0` for a
 //! swing the plan does not list) along the smooth profile of [`SwingProfile::step_rate`], and
 //! touches down with zero horizontal speed. A swing leg has 6 rows, a mode with `s` swing legs
-//! `12 + 3s` (at most [`HYQ_STATE_INPUT_CAPACITY_TRACKING`]). [`HyqReference`] does not
-//! implement the option.
+//! `12 + 3s` (at most [`HYQ_STATE_INPUT_CAPACITY_TRACKING`]). [`HyqReference`] implements it
+//! too (and [`HyqSettings::stance_load_ramp`]).
 //!
 //! Inequalities `h ≥ 0`, in this order: per stance leg the unilateral constraint
 //! `λ_n = n̂ · λ_i ≥ 0` and the smoothed friction cone
@@ -206,8 +206,8 @@ pub struct HyqSettings {
     pub swing_foothold_tracking: bool,
     /// Seconds before a lift-off from a stance the cost's desired input starts moving the
     /// load off the feet that will lift ([`Hyq::desired_input`]), e.g. 0.3 for trotting from
-    /// standing without a leg's load jumping from a quarter to half of the weight. The
-    /// reference implementation does not implement it. Default 0 (off: the paper's cost).
+    /// standing without a leg's load jumping from a quarter to half of the weight. Default 0
+    /// (off: the paper's cost).
     pub stance_load_ramp: f64,
 }
 
@@ -230,6 +230,19 @@ impl Default for HyqSettings {
 }
 
 impl HyqSettings {
+    /// The settings the closed-loop MPC runs with by default (`ocs_mpc::MpcConfig`, the
+    /// `hyq_trot`/`hyq_goto` examples and their tests): the defaults (the paper's model) plus
+    /// swing-foot tracking, so that swing feet land on their footholds without horizontal
+    /// speed, and a 0.3 s stance load ramp, so that trotting from standing unloads the lifting
+    /// feet gradually.
+    pub fn walking() -> Self {
+        Self {
+            swing_foothold_tracking: true,
+            stance_load_ramp: 0.3,
+            ..Self::default()
+        }
+    }
+
     /// Checks every field's range.
     pub fn validate(&self) -> Result<(), HyqError> {
         let bad = |field, reason| Err(HyqError::InvalidSetting { field, reason });
@@ -401,6 +414,56 @@ pub(crate) fn swing_target(core: &HyqCore, gait: &GaitSchedule, leg: Leg, t: f64
         .map_or(0.0, |(lo, td)| core.swing.velocity(lo, td, t))
 }
 
+/// The horizontal velocity target `Δ σ̇(t)` of swing `leg` at `t` from the planned steps
+/// (zero in stance, for an unplanned swing, or without tracking), world frame.
+pub(crate) fn swing_horizontal_target(
+    core: &HyqCore,
+    gait: &GaitSchedule,
+    steps: &StepPlan,
+    leg: Leg,
+    t: f64,
+) -> [f64; 2] {
+    if !core.settings.swing_foothold_tracking {
+        return [0.0, 0.0];
+    }
+    match gait.swing_interval(leg, t) {
+        Some((lo, td)) => {
+            let d = steps.step(leg, lo).unwrap_or([0.0, 0.0]);
+            let r = core.swing.step_rate(lo, td, t);
+            [d[0] * r, d[1] * r]
+        }
+        None => [0.0, 0.0],
+    }
+}
+
+/// The cost's desired input `u_d(σ, t)` of [`Hyq::desired_input`].
+pub(crate) fn desired_input(
+    core: &HyqCore,
+    gait: &GaitSchedule,
+    mode: Mode,
+    t: f64,
+) -> SVector<f64, 24> {
+    let ud = core.gravity_compensating_input(mode);
+    let ramp = core.settings.stance_load_ramp;
+    if ramp <= 0.0 {
+        return ud;
+    }
+    let phase = gait.phase_at(t);
+    let left = phase.end - t;
+    if !(left.is_finite() && left < ramp) {
+        return ud;
+    }
+    let next = gait.mode_at(phase.end);
+    // Only lift-offs: the next stance set inside the current one, and smaller.
+    if next.0 & !mode.0 != 0 || next == mode || next.0 == 0 {
+        return ud;
+    }
+    let s = (1.0 - left / ramp).clamp(0.0, 1.0);
+    // Smoothstep: the blend starts and ends with zero rate.
+    let w = s * s * (3.0 - 2.0 * s);
+    ud * (1.0 - w) + core.gravity_compensating_input(next) * w
+}
+
 /// HyQ, fast: the switched model of the [module docs](self) with hand-assembled derivatives.
 ///
 /// Immutable, `Send + Sync`, cheap to clone (two `Arc`s and the goal state). The gait schedule
@@ -489,17 +552,7 @@ impl Hyq {
     /// The horizontal velocity target `Δ σ̇(t)` of swing `leg` at `t` (zero in stance or
     /// without tracking), world frame.
     pub fn swing_horizontal_velocity(&self, leg: Leg, t: f64) -> [f64; 2] {
-        if !self.core.settings.swing_foothold_tracking {
-            return [0.0, 0.0];
-        }
-        match self.gait.swing_interval(leg, t) {
-            Some((lo, td)) => {
-                let d = self.steps.step(leg, lo).unwrap_or([0.0, 0.0]);
-                let r = self.core.swing.step_rate(lo, td, t);
-                [d[0] * r, d[1] * r]
-            }
-            None => [0.0, 0.0],
-        }
+        swing_horizontal_target(&self.core, &self.gait, &self.steps, leg, t)
     }
 
     /// The goal state `x_d` of the cost.
@@ -531,24 +584,7 @@ impl Hyq {
     /// feet lift off (and none touches down): there it blends smoothly into the next mode's,
     /// so that the feet about to lift unload gradually and the others take their share.
     pub fn desired_input(&self, mode: Mode, t: f64) -> SVector<f64, 24> {
-        let ud = self.core.gravity_compensating_input(mode);
-        let ramp = self.core.settings.stance_load_ramp;
-        if ramp <= 0.0 {
-            return ud;
-        }
-        let phase = self.gait.phase_at(t);
-        let left = phase.end - t;
-        if !(left.is_finite() && left < ramp) {
-            return ud;
-        }
-        let next = self.gait.mode_at(phase.end);
-        // Only lift-offs: the next stance set inside the current one, and smaller.
-        if next.0 & !mode.0 != 0 || next == mode || next.0 == 0 {
-            return ud;
-        }
-        let s = (1.0 - left / ramp).clamp(0.0, 1.0);
-        let w = s * s * (3.0 - 2.0 * s);
-        ud * (1.0 - w) + self.core.gravity_compensating_input(next) * w
+        desired_input(&self.core, &self.gait, mode, t)
     }
 
     /// The swing target `c(t)` (normal foot velocity) of `leg`, 0 when it is in contact.
@@ -590,6 +626,7 @@ impl Hyq {
             core: self.core.clone(),
             gait: self.gait.clone(),
             goal: self.goal,
+            steps: self.steps.clone(),
         }
     }
 

@@ -9,7 +9,7 @@
 
 use super::euler::{angular_velocity_to_euler_rates, rotation_zyx};
 use super::gait::{ContactFlags, GaitSchedule};
-use super::hyq::{swing_target, HyqCore};
+use super::hyq::{desired_input, swing_horizontal_target, swing_target, HyqCore, StepPlan};
 use super::kinematics::{Leg, LegJoint, QuadrupedKinematics};
 use nalgebra::{Matrix3, SVector, Vector3};
 use ocs_core::{ConstraintVec, Mode, Scalar};
@@ -18,13 +18,14 @@ use std::sync::Arc;
 
 /// The HyQ model of [`Hyq`](super::Hyq) with macro-generated derivatives (the reference).
 ///
-/// Built by [`Hyq::reference`](super::Hyq::reference), sharing its settings, gait schedule
-/// and goal.
+/// Built by [`Hyq::reference`](super::Hyq::reference), sharing its settings, gait schedule,
+/// goal and step plan.
 #[derive(Clone, Debug)]
 pub struct HyqReference {
     pub(crate) core: Arc<HyqCore>,
     pub(crate) gait: Arc<GaitSchedule>,
     pub(crate) goal: SVector<f64, 24>,
+    pub(crate) steps: Arc<StepPlan>,
 }
 
 /// `[a]×` of a constant.
@@ -195,7 +196,8 @@ impl HyqReference {
         f
     }
 
-    /// Stance feet: world foot velocity 0 (3 rows); swing feet: normal foot velocity `c(t)`
+    /// Stance feet: world foot velocity 0 (3 rows); swing feet: with swing-foot tracking the
+    /// world `x`, `y` foot velocity `Δ σ̇(t)` (2 rows), then the normal foot velocity `c(t)`
     /// (1 row) and zero force (3 rows); legs in order.
     #[state_input_equality]
     pub fn contact_constraints<S: Scalar>(
@@ -204,7 +206,7 @@ impl HyqReference {
         t: f64,
         x: &SVector<S, 24>,
         u: &SVector<S, 24>,
-    ) -> ConstraintVec<S, 16> {
+    ) -> ConstraintVec<S, 24> {
         let s = split(x, u);
         let k = self.core.kinematics.terms(&s.q);
         let r = rotation_zyx(&s.theta);
@@ -221,6 +223,11 @@ impl HyqReference {
             if flags.in_contact(leg) {
                 g.extend(&foot_velocity);
             } else {
+                if self.core.settings.swing_foothold_tracking {
+                    let v = swing_horizontal_target(&self.core, &self.gait, &self.steps, leg, t);
+                    g.push(foot_velocity[0] - v[0]);
+                    g.push(foot_velocity[1] - v[1]);
+                }
                 g.push(n.dot(&foot_velocity) - swing_target(&self.core, &self.gait, leg, t));
                 g.extend(&s.lambda[i]);
             }
@@ -276,11 +283,11 @@ impl HyqReference {
     pub fn tracking_cost<S: Scalar>(
         &self,
         mode: Mode,
-        _t: f64,
+        t: f64,
         x: &SVector<S, 24>,
         u: &SVector<S, 24>,
     ) -> SVector<S, 48> {
-        let ud = self.core.gravity_compensating_input(mode);
+        let ud = desired_input(&self.core, &self.gait, mode, t);
         SVector::from_fn(|i, _| {
             if i < 24 {
                 (x[i] - self.goal[i]) * self.core.q_diag[i].sqrt()
