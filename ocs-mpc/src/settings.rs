@@ -33,6 +33,11 @@ pub struct TerminalSettings {
     /// Discount rate `ε` \[1/s\] of the LQR, for the marginal modes a legged robot's stance
     /// leaves uncontrollable (`ocs_core::lqr` docs). Default 0.1.
     pub discount: f64,
+    /// How long past `t_f` the plan's policy continues with the LQR laws of the following
+    /// modes (Algorithm 2, line 10), so that the controller has a stabilising law when the
+    /// plan runs out (failed or late MPC calls) \[s\]. Longer covers longer outages; the law
+    /// is linearised at `t_f` and does not step. In `[0, 10]`. Default 2.
+    pub tail_s: f64,
 }
 
 impl Default for TerminalSettings {
@@ -42,9 +47,15 @@ impl Default for TerminalSettings {
             state_weight_scale: 1.0,
             input_weight_scale: 1.0,
             discount: 0.1,
+            tail_s: 2.0,
         }
     }
 }
+
+/// Largest [`MpcSettings::modes_ahead`].
+pub const MAX_MODES_AHEAD: usize = 8;
+/// Largest [`MpcSettings::delay_s`] \[s\].
+pub const MAX_DELAY_S: f64 = 0.5;
 
 /// Settings of the MPC (Algorithm 2) and of the closed loop around it.
 ///
@@ -57,7 +68,7 @@ impl Default for TerminalSettings {
 pub struct MpcSettings {
     /// Complete modes in the horizon after the current one, `n`: the final time is the
     /// `(n + 1)`-th switching time from now, so the horizon spans between `nΔt` and
-    /// `(n + 1)Δt`. Default 2 (0.8–1.2 s for the 0.4 s trot).
+    /// `(n + 1)Δt`. At most [`MAX_MODES_AHEAD`]. Default 2 (0.8–1.2 s for the 0.4 s trot).
     pub modes_ahead: usize,
     /// SLQ iterations per MPC call (real-time iteration: 1). Default 1.
     pub iterations_per_call: usize,
@@ -68,17 +79,17 @@ pub struct MpcSettings {
     pub solver: SolverKind,
     /// Solver threads (0 = all cores). Default 1.
     pub threads: usize,
-    /// Simulated clock: MPC calls per second of simulated time. Default 60 (the paper's
-    /// rate with four threads).
+    /// Simulated clock: MPC calls per second of simulated time, at most the plant rate
+    /// `1 / sim_dt`. Default 60 (the paper's rate with four threads).
     pub mpc_rate_hz: f64,
     /// Simulated clock: the modelled computation delay, from the measurement to the moment the
-    /// controller may use the policy computed from it \[s\]. Default 0.015 (one call at 60 Hz
-    /// takes about this long).
+    /// controller may use the policy computed from it \[s\], at most [`MAX_DELAY_S`]. Default
+    /// 0.015 (one call at 60 Hz takes about this long).
     pub delay_s: f64,
     /// Controller rate: how often `u = u_ff(t) + K(t) x` is re-evaluated (the plant holds the
     /// input in between) \[Hz\]. Default 1000; the paper's tracking runs at 250.
     pub control_rate_hz: f64,
-    /// Plant integration step \[s\]. Default 0.001 (1 kHz).
+    /// Plant integration step \[s\], in `(0, 0.01]`. Default 0.001 (1 kHz).
     pub sim_dt: f64,
     /// Wall-time budget of one call \[s\]: the solver's `time_limit` (it ends the solve with
     /// `Status::MaxTime` when an iteration would not fit), and a call that still takes longer
@@ -152,6 +163,12 @@ impl MpcSettings {
         if self.modes_ahead == 0 {
             return bad("modes_ahead", "must be at least 1");
         }
+        if self.modes_ahead > MAX_MODES_AHEAD {
+            return bad(
+                "modes_ahead",
+                "must be at most 8 (each mode adds a gait phase to every solve)",
+            );
+        }
         if self.iterations_per_call == 0 {
             return bad("iterations_per_call", "must be at least 1");
         }
@@ -164,11 +181,23 @@ impl MpcSettings {
         if !(self.delay_s.is_finite() && self.delay_s >= 0.0) {
             return bad("delay_s", "must be finite and non-negative");
         }
+        if self.delay_s > MAX_DELAY_S {
+            return bad(
+                "delay_s",
+                "must be at most 0.5 s (a plan that late is past most of its horizon)",
+            );
+        }
         if !(self.control_rate_hz.is_finite() && self.control_rate_hz > 0.0) {
             return bad("control_rate_hz", "must be finite and positive");
         }
         if !(self.sim_dt.is_finite() && self.sim_dt > 0.0 && self.sim_dt <= 0.01) {
             return bad("sim_dt", "must be in (0, 0.01] s");
+        }
+        if self.mpc_rate_hz * self.sim_dt > 1.0 + 1e-9 {
+            return bad(
+                "mpc_rate_hz",
+                "must not exceed the plant rate 1 / sim_dt (one call per plant step at most)",
+            );
         }
         if self.control_rate_hz * self.sim_dt > 1.0 + 1e-9 {
             return bad(
@@ -196,6 +225,9 @@ impl MpcSettings {
         }
         if !(t.discount.is_finite() && t.discount >= 0.0) {
             return bad("terminal.discount", "must be finite and non-negative");
+        }
+        if !(t.tail_s.is_finite() && (0.0..=10.0).contains(&t.tail_s)) {
+            return bad("terminal.tail_s", "must be in [0, 10] s");
         }
         self.solver_settings(false).validate()?;
         Ok(())
@@ -252,17 +284,31 @@ impl MpcSettings {
 pub struct MpcConfig {
     /// MPC and loop settings.
     pub mpc: MpcSettings,
-    /// HyQ model and cost settings.
+    /// HyQ model and cost settings. Default [`HyqSettings::walking`] (swing feet track
+    /// footholds, the stance load ramps); the fields a `[model]` table omits keep those
+    /// values, not [`HyqSettings::default`]'s.
+    #[serde(deserialize_with = "walking_with")]
     pub model: HyqSettings,
     /// The gait the horizon appends modes from. Default the 0.4 s trot.
     pub gait: Gait,
+}
+
+/// The `[model]` table over [`HyqSettings::walking`]: its top-level keys replace the preset's
+/// (a nested table such as `weights.state`, complete by the model's rule, replaces it whole).
+fn walking_with<'de, D: serde::Deserializer<'de>>(d: D) -> Result<HyqSettings, D::Error> {
+    use serde::de::Error;
+    let given = toml::Table::deserialize(d)?;
+    let mut merged: toml::Table =
+        toml::Table::try_from(HyqSettings::walking()).map_err(D::Error::custom)?;
+    merged.extend(given);
+    HyqSettings::deserialize(toml::Value::Table(merged)).map_err(D::Error::custom)
 }
 
 impl Default for MpcConfig {
     fn default() -> Self {
         Self {
             mpc: MpcSettings::default(),
-            model: HyqSettings::default(),
+            model: HyqSettings::walking(),
             gait: Gait::trot(),
         }
     }
@@ -309,6 +355,24 @@ mod tests {
     }
 
     #[test]
+    fn the_model_table_overrides_the_walking_preset_field_by_field() {
+        let c = MpcConfig::from_toml_str("[model]\ngravity = 9.0").unwrap();
+        assert_eq!(
+            c.model,
+            HyqSettings {
+                gravity: 9.0,
+                ..HyqSettings::walking()
+            }
+        );
+        let c = MpcConfig::from_toml_str("[model]\nswing_foothold_tracking = false").unwrap();
+        assert!(!c.model.swing_foothold_tracking);
+        assert_eq!(c.model.stance_load_ramp, 0.3);
+        assert!(MpcConfig::from_toml_str("[model]\nunknown = 1").is_err());
+        let e = MpcConfig::from_toml_str("[model]\nstance_load_ramp = -1.0").unwrap_err();
+        assert!(e.to_string().contains("stance_load_ramp"), "{e}");
+    }
+
+    #[test]
     fn the_shipped_configuration_is_the_default() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/data/hyq_mpc.toml");
         assert_eq!(
@@ -325,18 +389,33 @@ mod tests {
     fn errors_name_the_field() {
         for (toml, field) in [
             ("[mpc]\nmodes_ahead = 0", "modes_ahead"),
+            ("[mpc]\nmodes_ahead = 9", "modes_ahead"),
+            ("[mpc]\nsim_dt = 0.02", "sim_dt"),
+            ("[mpc]\nsim_dt = 0.0", "sim_dt"),
+            ("[mpc]\nmpc_rate_hz = 1500.0", "mpc_rate_hz"),
+            ("[mpc]\nsim_dt = 0.005\nmpc_rate_hz = 250.0", "mpc_rate_hz"),
+            ("[mpc]\ndelay_s = 0.6", "delay_s"),
             ("[mpc]\nmpc_rate_hz = -1.0", "mpc_rate_hz"),
             ("[mpc]\ndelay_s = nan", "delay_s"),
             ("[mpc]\ncontrol_rate_hz = 5000.0", "control_rate_hz"),
             ("[mpc]\ndeadline_s = 0.0", "deadline_s"),
             ("[mpc]\niterations_per_call = 0", "iterations_per_call"),
             ("[mpc.terminal]\ndiscount = -1.0", "terminal.discount"),
+            ("[mpc.terminal]\ntail_s = 11.0", "terminal.tail_s"),
         ] {
             let e = MpcConfig::from_toml_str(toml).unwrap_err();
             assert!(
                 matches!(e, MpcSettingsError::Invalid { field: f, .. } if f == field),
                 "{toml}: {e}"
             );
+        }
+        // The bounds themselves are valid.
+        for ok in [
+            "[mpc]\nmodes_ahead = 8",
+            "[mpc]\ndelay_s = 0.5",
+            "[mpc]\nsim_dt = 0.01\nmpc_rate_hz = 100.0\ncontrol_rate_hz = 100.0",
+        ] {
+            MpcConfig::from_toml_str(ok).unwrap();
         }
         let e = MpcConfig::from_toml_str("[mpc.slq]\ncost_tolerance = -1.0").unwrap_err();
         assert!(matches!(e, MpcSettingsError::Solver(_)), "{e}");
