@@ -10,8 +10,9 @@
 //!    [`GaitedSystem::mode_schedule`]); a periodic gait never runs out, so appending modes
 //!    from it is reading its schedule further.
 //! 2. **Warm start with feedback correction** (lines 13–17). The previous policy
-//!    `u = u_ff(t) + K(t) x` covers the old horizon; it is held past its end with each
-//!    appended mode's operating input (gravity compensation for HyQ, no feedback, see
+//!    `u = u_ff(t) + K(t) x` covers the old horizon; past its end each appended mode copies
+//!    the policy of one gait period earlier, or holds the mode's operating input (gravity
+//!    compensation for HyQ) without feedback where there is nothing to copy (see
 //!    [`extend_policy`]). The solver rolls this policy out from the *measured* `(t, x₀)`
 //!    ([`Start::Policy`]), which yields the nominal `(x̄, ū)`, and linearises there; the
 //!    policy it returns has `u_ff = ū + α l − K x̄` on that nominal's grid, i.e. the
@@ -22,18 +23,36 @@
 //!    ([`Start::Operating`]) with `initial_iterations`.
 //!
 //! **Terminal value** (lines 9–11). Whenever the final time moves (a mode is appended), the
-//! model is linearised at the previous plan's final state in the mode that follows `t_f`, with
-//! that mode's operating input; its state-input equalities are projected out and the
-//! (discounted) CARE of [`ocs_core::lqr`] gives `S`. The solver adds
+//! model is linearised at the previous plan's final state `x_f` in the mode that follows
+//! `t_f`, with that mode's operating input; its state-input equalities are projected out and
+//! the (discounted) CARE of [`ocs_core::lqr`] gives `S`. The solver adds
 //! `V_f(x) = ½ (x − x_d)ᵀ S (x − x_d)` at `t_f` to the model's own terminal cost
 //! ([`MpcSettings::terminal`]). Where the CARE has no stabilising solution, the horizon ends
-//! with the model's terminal cost alone (counted, [`Mpc::lqr_failures`]). The LQR policy is
-//! not appended past `t_f`: the warm start holds the previous gait period's policy there
-//! instead (see [`extend_policy`]).
+//! with the model's terminal cost alone (counted, [`Mpc::lqr_failures`]).
 //!
-//! **FastSLQ across calls.** `Slq` starts every solve without a previous value function, and
-//! the partitioned backward pass needs one: with one iteration per call a FastSLQ MPC runs
-//! sequential backward passes. [`Plan::partitioned`] reports what ran, so this is visible.
+//! **The LQR tail** (line 10). The same CARE's gain `L` (and that of each further mode of the
+//! gait in [`TerminalSettings::tail_s`] after `t_f`, linearised at the same `x_f`) extends
+//! the plan's policy past `t_f` with `u = u_op + L (x − x_f)` per mode ([`LqrLaw`],
+//! [`Plan::policy_end`]): a controller whose plan runs out (failed or late calls) switches to
+//! a stabilising law of the right mode instead of holding the last mode's input into the next
+//! one. It is a bridge, not a gait: the law does not step (swing feet hold their place), and
+//! in a diagonal trot stance it lets the base tip slowly (measured: a 1.3 s outage, 0.3 s on
+//! the tail, peaks at 8° of pitch and recovers; holding the last input instead collapses
+//! within 0.2 s, `tests/mpc_closed_loop.rs`).
+//!
+//! **The warm start past the old `t_f`** keeps the periodic copy ([`extend_policy`]), not the
+//! LQR tail: measured on the 3.6 s trot in place (`hyq_trot --duration 3.6`), the first plan
+//! after an appended mode costs 16.4 with the copy and 27.1 with the tail (mean over the
+//! appends), three calls later both 16.0; the tail's fixed-foothold law is a poor guess for a
+//! mode the plan will step in.
+//!
+//! **FastSLQ across calls.** The solver keeps the previous solve's value function for a warm
+//! (`Start::Policy`) solve, so from the second call on the partitioned backward pass starts
+//! its partitions from it; a call whose horizon grew by a mode has no previous value on the
+//! new mode and runs sequentially (logged, `Fallbacks::no_previous_value`).
+//! [`Plan::partitioned`] and [`Plan::fallbacks`] report what ran.
+//!
+//! [`TerminalSettings::tail_s`]: crate::TerminalSettings::tail_s
 
 use crate::settings::{MpcSettings, MpcSettingsError};
 use nalgebra::{SMatrix, SVector};
@@ -174,6 +193,28 @@ impl MpcError {
     }
 }
 
+/// Why the LQR of a mode could not be computed.
+#[derive(Debug)]
+enum LqrFailure {
+    Model,
+    Projection,
+    Settings,
+    Care(ocs_core::LqrError),
+}
+
+impl std::fmt::Display for LqrFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LqrFailure::Model => write!(f, "the model could not be linearised"),
+            LqrFailure::Projection => {
+                write!(f, "the state-input equalities could not be projected")
+            }
+            LqrFailure::Settings => write!(f, "invalid CARE settings"),
+            LqrFailure::Care(e) => write!(f, "{e}"),
+        }
+    }
+}
+
 /// One MPC call's result: the policy for the controller and what the solver planned.
 /// A plain `Send + Sync` value, shared as `Arc<Plan>`.
 #[derive(Clone, Debug, Default)]
@@ -208,6 +249,13 @@ pub struct Plan<const NX: usize, const NU: usize> {
     /// Whether the LQR terminal value was in the problem (false: the model's terminal cost
     /// only, because it is off or the CARE had no stabilising solution for this horizon).
     pub lqr_terminal: bool,
+    /// The end of [`policy`](Self::policy)'s grid: `tf` plus the LQR tail (Algorithm 2,
+    /// line 10: past `t_f` the policy is each following mode's LQR law
+    /// `u = u_op + L (x − x_f)`, [`LqrLaw`], for [`TerminalSettings::tail_s`]); `tf` without
+    /// a tail. Past it the policy's last point is held.
+    ///
+    /// [`TerminalSettings::tail_s`]: crate::TerminalSettings::tail_s
+    pub policy_end: f64,
 }
 
 impl<const NX: usize, const NU: usize> Plan<NX, NU> {
@@ -250,6 +298,23 @@ pub struct Mpc<Sys, const NX: usize, const NU: usize> {
     lq: ocs_core::LqPoint<NX, NU>,
     proj: Box<ocs_core::slq::riccati::ProjectedLq<NX, NU>>,
     lqr_failures: u64,
+    /// The LQR laws of the modes past `t_f`, computed with the terminal value.
+    laws: Vec<LqrLaw<NX, NU>>,
+}
+
+/// The infinite-horizon LQR law of one mode, `u = u_op + L (x − x_f)`: the gain of the
+/// projected CARE (the mode's state-input equalities projected out, [`ocs_core::lqr`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LqrLaw<const NX: usize, const NU: usize> {
+    /// The mode.
+    pub mode: Mode,
+    /// `L`.
+    pub gain: SMatrix<f64, NU, NX>,
+    /// The feedforward `u_op − L x_f` (`u_op` the mode's operating input).
+    pub feedforward: SVector<f64, NU>,
+    /// `x_f`, the state the LQR was linearised at: the previous plan's final state (the
+    /// measurement on the first call).
+    pub state: SVector<f64, NX>,
 }
 
 impl<Sys, const NX: usize, const NU: usize> Mpc<Sys, NX, NU>
@@ -280,6 +345,7 @@ where
             lq,
             proj: Box::default(),
             lqr_failures: 0,
+            laws: Vec::new(),
             calls: 0,
         })
     }
@@ -333,33 +399,14 @@ where
         tf: f64,
         x_f: &SVector<f64, NX>,
     ) -> Option<ocs_core::FinalValue<NX>> {
-        let ts = &self.settings.terminal;
-        let sys = &self.problem.system;
-        let mode = sys.mode_after(tf);
-        let u = sys.operating_input(tf, mode);
-        if sys.lq_model(mode, tf, x_f, &u, &mut self.lq).is_err() {
-            self.lqr_failures += 1;
-            return None;
-        }
-        self.lq.cost.dxx *= ts.state_weight_scale;
-        self.lq.cost.duu *= ts.input_weight_scale;
-        self.lq.cost.dxu *= (ts.state_weight_scale * ts.input_weight_scale).sqrt();
-        if self.proj.project(&self.lq, 0.0).is_err() {
-            self.lqr_failures += 1;
-            return None;
-        }
-        if self.care.is_none() {
-            let cs = ocs_core::CareSettings {
-                discount: ts.discount,
-                ..ocs_core::CareSettings::default()
-            };
-            self.care = ocs_core::CareSolver::new(cs).ok();
-        }
-        let care = self.care.as_mut()?;
-        match care.solve_projected(&self.proj, self.last_s.as_ref()) {
+        let mode = self.problem.system.mode_after(tf);
+        let nominal = self.problem.system.goal_state().unwrap_or(*x_f);
+        let warm = self.last_s;
+        self.laws.clear();
+        let value = match self.care_at(mode, tf, x_f, warm.as_ref()) {
             Ok(sol) => {
                 self.last_s = Some(sol.s);
-                let nominal = sys.goal_state().unwrap_or(*x_f);
+                self.push_law(mode, tf, sol.gain, x_f);
                 Some(ocs_core::FinalValue::quadratic(nominal, sol.s))
             }
             Err(e) => {
@@ -367,9 +414,76 @@ where
                 eprintln!(
                     "LQR terminal value at t_f = {tf:.3} (mode {mode:?}): {e}; the model's terminal cost alone"
                 );
-                None
+                return None;
+            }
+        };
+        // The laws of the further modes of the tail (the trot's other diagonal), each
+        // linearised at the same x_f with its own operating input. A mode without one ends
+        // the tail there.
+        let end = tf + self.settings.terminal.tail_s;
+        let schedule = self.problem.system.mode_schedule(tf, end).ok()?;
+        for (_, m, a, _) in schedule.intervals(tf, end) {
+            if self.laws.iter().any(|l| l.mode == m) {
+                continue;
+            }
+            match self.care_at(m, a, x_f, None) {
+                Ok(sol) => self.push_law(m, a, sol.gain, x_f),
+                Err(_) => break,
             }
         }
+        value
+    }
+
+    fn push_law(
+        &mut self,
+        mode: Mode,
+        t: f64,
+        gain: SMatrix<f64, NU, NX>,
+        x_ref: &SVector<f64, NX>,
+    ) {
+        let u_op = self.problem.system.operating_input(t, mode);
+        self.laws.push(LqrLaw {
+            mode,
+            gain,
+            feedforward: u_op - gain * x_ref,
+            state: *x_ref,
+        });
+    }
+
+    /// The projected CARE of `mode` linearised at `x_f` with its operating input.
+    fn care_at(
+        &mut self,
+        mode: Mode,
+        t: f64,
+        x_f: &SVector<f64, NX>,
+        warm: Option<&SMatrix<f64, NX, NX>>,
+    ) -> Result<ocs_core::CareSolution<NX, NU>, LqrFailure> {
+        let ts = &self.settings.terminal;
+        let sys = &self.problem.system;
+        let u = sys.operating_input(t, mode);
+        sys.lq_model(mode, t, x_f, &u, &mut self.lq)
+            .map_err(|_| LqrFailure::Model)?;
+        self.lq.cost.dxx *= ts.state_weight_scale;
+        self.lq.cost.duu *= ts.input_weight_scale;
+        self.lq.cost.dxu *= (ts.state_weight_scale * ts.input_weight_scale).sqrt();
+        self.proj
+            .project(&self.lq, 0.0)
+            .map_err(|_| LqrFailure::Projection)?;
+        if self.care.is_none() {
+            let cs = ocs_core::CareSettings {
+                discount: ts.discount,
+                ..ocs_core::CareSettings::default()
+            };
+            self.care = ocs_core::CareSolver::new(cs).ok();
+        }
+        let care = self.care.as_mut().ok_or(LqrFailure::Settings)?;
+        care.solve_projected(&self.proj, warm)
+            .map_err(LqrFailure::Care)
+    }
+
+    /// The LQR laws past the current horizon's end, in the order of the modes after it.
+    pub fn lqr_laws(&self) -> &[LqrLaw<NX, NU>] {
+        &self.laws
     }
 
     /// Calls so far (failed ones included).
@@ -434,7 +548,7 @@ where
             self.settings.terminal.lqr && self.terminal_for.is_some_and(|(_, set)| set);
         let sys = &self.problem.system;
         let result = match &self.last {
-            Some(prev) => match extend_policy(&prev.policy, &prev.trajectory, &self.problem) {
+            Some(prev) => match warm_start_policy(prev, &self.problem) {
                 Some(p) => {
                     self.warm = p;
                     self.solver
@@ -450,11 +564,19 @@ where
         };
         let sol = result.map_err(|source| MpcError::Solver { t, source })?;
         let last_it = sol.iterations.last().copied().unwrap_or_default();
+        let (policy, policy_end) = if lqr_terminal {
+            let end = tf + self.settings.terminal.tail_s;
+            with_lqr_tail(&sol.policy, &self.laws, &self.problem.system, tf, end)
+                .ok_or(MpcError::NonFinitePlan { t })?
+        } else {
+            (sol.policy.clone(), tf)
+        };
         let plan = Plan {
             call,
             t0: t,
             tf,
-            policy: sol.policy.clone(),
+            policy,
+            policy_end,
             trajectory: sol.trajectory.clone(),
             status: sol.status,
             cost: sol.cost,
@@ -482,6 +604,81 @@ where
         self.last = Some(Arc::clone(&plan));
         Ok(plan)
     }
+}
+
+/// `policy` followed by the LQR laws of the modes of `sys`'s schedule on
+/// `[tf, end]` (each mode interval a constant law, a repeated grid time at every switch), up
+/// to the first mode without a law; and where its grid ends. `None` if a law is not finite.
+pub fn with_lqr_tail<Sys, const NX: usize, const NU: usize>(
+    policy: &Policy<NX, NU>,
+    laws: &[LqrLaw<NX, NU>],
+    sys: &Sys,
+    tf: f64,
+    end: f64,
+) -> Option<(Policy<NX, NU>, f64)>
+where
+    Sys: GaitedSystem<NX, NU>,
+{
+    let last = policy.times().last().copied()?;
+    if end <= last || laws.is_empty() {
+        return Some((policy.clone(), last));
+    }
+    let schedule = sys.mode_schedule(tf, end).ok()?;
+    let mut times = policy.times().to_vec();
+    let mut ff = policy.feedforward().to_vec();
+    let mut gains = policy.gains().to_vec();
+    let mut modes = policy.modes().to_vec();
+    let mut reached = last;
+    for (_, mode, a, b) in schedule.intervals(last, end) {
+        let Some(law) = laws.iter().find(|l| l.mode == mode) else {
+            break;
+        };
+        for t in [a, b] {
+            times.push(t);
+            ff.push(law.feedforward);
+            gains.push(law.gain);
+            modes.push(mode);
+        }
+        reached = b;
+    }
+    let p = Policy::new(times, ff, gains, modes)
+        .and_then(|p| p.with_projection(policy.projection()))
+        .ok()?;
+    Some((p, reached))
+}
+
+/// The part of `policy` on `[.., tf]` (at a repeated time `tf`, its left point only).
+fn policy_until<const NX: usize, const NU: usize>(
+    policy: &Policy<NX, NU>,
+    tf: f64,
+) -> Option<Policy<NX, NU>> {
+    let times = policy.times();
+    let mut n = times.partition_point(|&t| t < tf);
+    if n < times.len() && times[n] == tf {
+        n += 1;
+    }
+    let n = n.max(1);
+    Policy::new(
+        times[..n].to_vec(),
+        policy.feedforward()[..n].to_vec(),
+        policy.gains()[..n].to_vec(),
+        policy.modes()[..n].to_vec(),
+    )
+    .and_then(|p| p.with_projection(policy.projection()))
+    .ok()
+}
+
+/// The warm start from the previous plan: its solved part (the LQR tail cut off at its `t_f`)
+/// extended by [`extend_policy`]'s periodic copy (the module docs say why not the tail).
+fn warm_start_policy<Sys, const NX: usize, const NU: usize>(
+    prev: &Plan<NX, NU>,
+    problem: &Problem<Sys>,
+) -> Option<Policy<NX, NU>>
+where
+    Sys: GaitedSystem<NX, NU>,
+{
+    let solved = policy_until(&prev.policy, prev.tf)?;
+    extend_policy(&solved, &prev.trajectory, problem)
 }
 
 /// The warm-start policy for `problem`'s horizon: `prev` where it is defined, and past its end
@@ -618,6 +815,61 @@ mod tests {
         )
         .unwrap();
         assert!((three.horizon_end(0.5) - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn past_t_f_the_plan_is_each_modes_lqr_law() {
+        let hyq = Hyq::default();
+        let x0 = hyq.standing_state();
+        let mut mpc = Mpc::new(
+            hyq.clone(),
+            MpcSettings {
+                threads: 1,
+                initial_iterations: 2,
+                ..MpcSettings::default()
+            },
+        )
+        .unwrap();
+        let plan = mpc.advance(0.0, &x0).unwrap();
+        assert!(plan.lqr_terminal);
+        assert!((plan.tf - 1.2).abs() < 1e-9);
+        // Two laws (the trot's two diagonals) for the default 2 s tail.
+        let laws = mpc.lqr_laws().to_vec();
+        assert_eq!(laws.len(), 2);
+        assert!((plan.policy_end - 3.2).abs() < 1e-9, "{}", plan.policy_end);
+        let mut x = x0;
+        x[2] += 0.02;
+        x[5] -= 0.01;
+        x[13] += 0.05;
+        for t in [1.25, 1.7, 2.1, 3.0] {
+            let mode = hyq.gait_schedule().mode_at(t);
+            let law = laws.iter().find(|l| l.mode == mode).unwrap();
+            assert_eq!(plan.policy.mode_at(t, false), mode, "t {t}");
+            let u = plan.policy.input(t, &x, false);
+            let expected = law.feedforward + law.gain * x;
+            assert!((u - expected).amax() < 1e-9, "t {t}");
+            // At x_f (here the measurement) the law is the mode's operating input, and it
+            // feeds back: a roll error changes the input.
+            assert_eq!(law.state, x0);
+            let at_ref = law.feedforward + law.gain * law.state;
+            assert!((at_ref - hyq.gravity_compensating_input(mode)).amax() < 1e-9);
+            assert!((law.gain * (x - law.state)).amax() > 1e-3);
+        }
+        // Up to t_f the solver's policy is unchanged by the tail.
+        let solved = policy_until(&plan.policy, plan.tf).unwrap();
+        assert_eq!(solved.times().last().copied(), Some(plan.tf));
+        for t in [0.1, 0.5, 1.19] {
+            assert_eq!(solved.input(t, &x, false), plan.policy.input(t, &x, false));
+        }
+        // Without the LQR terminal value there is no tail.
+        let mut off = MpcSettings {
+            threads: 1,
+            initial_iterations: 1,
+            ..MpcSettings::default()
+        };
+        off.terminal.lqr = false;
+        let plan = Mpc::new(hyq, off).unwrap().advance(0.0, &x0).unwrap();
+        assert_eq!(plan.policy_end, plan.tf);
     }
 
     #[test]
