@@ -3,7 +3,7 @@
 //!
 //! `cargo run --release --example hyq_trot -- [--duration S] [--push N,START,DUR]
 //! [--mass-scale K] [--noise SIGMA] [--realtime] [--solver slq|fastslq] [--threads N]
-//! [--modes-ahead N] [--footholds] [--load-ramp S] [--config FILE] [--out DIR]`
+//! [--modes-ahead N] [--no-footholds] [--load-ramp S] [--config FILE] [--out DIR]`
 //!
 //! The robot stands for 0.4 s (four feet), then trots with 0.4 s phases. By default the clock
 //! is simulated (MPC at 60 Hz of simulated time with a 15 ms modelled delay, reproducible);
@@ -61,14 +61,17 @@ struct Args {
     /// Complete modes in the horizon after the current one.
     #[arg(long)]
     modes_ahead: Option<usize>,
-    /// Swing-foot tracking: footholds by Raibert's heuristic, feet land without horizontal
-    /// speed (sets `model.swing_foothold_tracking`).
+    /// No swing-foot tracking (the paper's model: only the swing feet's normal speed is
+    /// constrained, they may land sliding). By default swing feet track footholds from
+    /// Raibert's heuristic and land on them without horizontal speed
+    /// (`model.swing_foothold_tracking`).
     #[arg(long)]
-    footholds: bool,
+    no_footholds: bool,
     /// Seconds over which the standing phase moves the load off the feet that lift first
-    /// (sets `model.stance_load_ramp`; 0 = the paper's cost, the load jumps at lift-off).
-    #[arg(long, default_value_t = 0.3)]
-    load_ramp: f64,
+    /// (sets `model.stance_load_ramp`, default 0.3; 0 = the paper's cost, the load jumps at
+    /// lift-off).
+    #[arg(long)]
+    load_ramp: Option<f64>,
     /// MPC, model and gait settings (TOML with [mpc], [model], [gait], e.g.
     /// `ocs-mpc/data/hyq_mpc.toml`); flags override it.
     #[arg(long)]
@@ -130,10 +133,12 @@ fn main() -> Result<(), Box<dyn Error>> {
     if let Some(n) = args.modes_ahead {
         cfg.mpc.modes_ahead = n;
     }
-    if args.footholds {
-        cfg.model.swing_foothold_tracking = true;
+    if args.no_footholds {
+        cfg.model.swing_foothold_tracking = false;
     }
-    cfg.model.stance_load_ramp = args.load_ramp;
+    if let Some(r) = args.load_ramp {
+        cfg.model.stance_load_ramp = r;
+    }
     cfg.validate()?;
     let hyq = Hyq::with_settings(cfg.model.clone())?.with_gait_schedule(stand_then(
         cfg.gait.clone(),

@@ -1,7 +1,7 @@
 //! The HyQ MPC in closed loop, deterministic simulated time: trot in place, a lateral push,
 //! and the failure paths (NaN measurement, forced solver failure).
 
-use ocs::models::legged::{Gait, Hyq};
+use ocs::models::legged::{Gait, Hyq, HyqSettings};
 use ocs::mpc::{
     run, stand_then, summarize, Clock, HyqMpc, HyqPlant, HyqPlantSettings, MpcError, MpcSettings,
     Plan, Planner, Plant, PlantError, Push, RunLog, RunOptions, StepReport, Summary, Task,
@@ -10,9 +10,40 @@ use ocs::nalgebra::{SVector, Vector2};
 use ocs::SolverError;
 use std::sync::Arc;
 
-/// Stand for 0.4 s, then trot (0.4 s phases).
+/// Stand for 0.4 s, then trot (0.4 s phases), with the MPC's model settings (swing feet
+/// track footholds, the stance load ramps: `HyqSettings::walking`).
 fn model() -> Hyq {
-    Hyq::default().with_gait_schedule(stand_then(Gait::trot(), 0.0, 0.4))
+    model_with(HyqSettings::walking())
+}
+
+fn model_with(settings: HyqSettings) -> Hyq {
+    Hyq::with_settings(settings)
+        .unwrap()
+        .with_gait_schedule(stand_then(Gait::trot(), 0.0, 0.4))
+}
+
+/// Feet land like feet: every touch-down at most 0.05 m/s horizontally, within 0.02 m of its
+/// planned foothold.
+fn assert_feet_land(name: &str, s: &Summary, touchdowns: usize) {
+    println!(
+        "{name}: {} touch-downs, speed ≤ {:.3} m/s, foothold error ≤ {:.3} m",
+        s.touchdowns, s.touchdown_speed_max_mps, s.foothold_error_max_m
+    );
+    assert!(
+        s.touchdowns >= touchdowns,
+        "{name}: {} touch-downs",
+        s.touchdowns
+    );
+    assert!(
+        s.touchdown_speed_max_mps <= 0.05,
+        "{name}: touch-down at {} m/s",
+        s.touchdown_speed_max_mps
+    );
+    assert!(
+        s.foothold_error_max_m <= 0.02,
+        "{name}: {} m from the foothold",
+        s.foothold_error_max_m
+    );
 }
 
 fn settings() -> MpcSettings {
@@ -104,6 +135,8 @@ fn trots_in_place_upright_without_drift() {
         "stance feet slip {} m",
         sum.stance_slip_max_m
     );
+    // 3.2 s of trotting: 8 phases of two touch-downs each (the last may fall past the end).
+    assert_feet_land("trot in place", &sum, 14);
 }
 
 fn push_recovery(plant: HyqPlantSettings, name: &str) {
@@ -128,6 +161,7 @@ fn push_recovery(plant: HyqPlantSettings, name: &str) {
     assert!(peak > 0.1, "the push did push ({peak} m/s)");
     assert!(after < 0.05, "still moving at {after} m/s");
     assert_eq!(sum.mpc_failures, 0);
+    assert_feet_land(name, &sum, 18);
 }
 
 #[test]
@@ -198,6 +232,82 @@ impl Planner<24, 24> for Faulty {
             _ => self.inner.plan(t, x),
         }
     }
+}
+
+/// A planner that stops answering (every call fails) on `[from, to)`.
+struct Outage {
+    inner: HyqMpc,
+    from: f64,
+    to: f64,
+}
+
+impl Planner<24, 24> for Outage {
+    fn plan(&mut self, t: f64, x: &SVector<f64, 24>) -> Result<Arc<Plan<24, 24>>, MpcError> {
+        if t >= self.from && t < self.to {
+            return Err(MpcError::Solver {
+                t,
+                source: SolverError::NonFiniteValueFunction { t },
+            });
+        }
+        self.inner.plan(t, x)
+    }
+    fn footholds(&self) -> Vec<(usize, f64, [f64; 2])> {
+        self.inner.footholds()
+    }
+}
+
+/// Trot in place with no plan arriving on `[1.0, 2.3)` s, the LQR tail `tail_s` long; run to
+/// 2.9 s (or the fall).
+fn outage_run(tail_s: f64) -> (RunLog, Summary, f64, f64) {
+    let (hyq, mut mpc, mut plant, mut s) = setup(Task::TrotInPlace, HyqPlantSettings::default());
+    s.terminal.tail_s = tail_s;
+    mpc.mpc.update_settings(s.clone()).unwrap();
+    let mut planner = Outage {
+        inner: mpc,
+        from: 1.0,
+        to: 2.3,
+    };
+    let log = run_sim(&mut planner, &mut plant, &hyq, &s, 2.9);
+    let home = Vector2::new(hyq.standing_state()[3], hyq.standing_state()[4]);
+    let sum = summarize(&log, &hyq, home);
+    report(&format!("outage, tail {tail_s} s"), &sum);
+    let (t0, tf) = log
+        .calls
+        .iter()
+        .filter(|c| c.error.is_none() && c.t < 1.0)
+        .map(|c| (c.t, c.tf))
+        .next_back()
+        .unwrap();
+    (log, sum, t0, tf)
+}
+
+#[test]
+fn the_lqr_tail_carries_the_robot_through_an_outage_longer_than_a_horizon() {
+    // The last plan before the outage is from t ≈ 0.983 s with t_f = 2.0 s. No plan arrives
+    // for 1.3 s, longer than the longest horizon (1.2 s): from 2.0 s to 2.3 s + delay the
+    // controller runs on the LQR laws past t_f.
+    let (log, sum, t0, tf) = outage_run(2.0);
+    assert!((tf - 2.0).abs() < 1e-9, "t_f {tf}");
+    let on_tail = log
+        .steps
+        .iter()
+        .filter(|st| st.plan_t0 == t0 && st.t > tf)
+        .count();
+    println!("{on_tail} plant steps on the LQR tail");
+    assert!(on_tail >= 300, "{on_tail} steps past t_f");
+    let silent = log.calls.iter().filter(|c| c.t >= 1.0 && c.t < 2.3).count();
+    assert!(silent >= 77, "{silent} calls in the outage");
+    assert_eq!(log.failures_of("solver"), silent);
+    assert!(!sum.fell);
+    // The tail does not step: the diagonal stance tips (about 8° of pitch) until the MPC is
+    // back, which then levels the base again.
+    assert!(sum.max_abs_roll_deg < 10.0 && sum.max_abs_pitch_deg < 10.0);
+    let end = log.steps.last().unwrap();
+    assert!(end.t > 2.85, "ran to {} s", end.t);
+    assert!(end.x[1].abs().to_degrees() < 2.0 && end.x[2].abs().to_degrees() < 2.0);
+    // Without the tail the last plan's final input is held into the next mode: it falls.
+    let (_, held, _, _) = outage_run(0.0);
+    assert!(held.fell, "holding the last input past t_f did not fall");
 }
 
 #[test]
@@ -324,42 +434,7 @@ fn goes_to_a_goal_forward_and_sideways() {
     );
     assert!(sum.max_abs_roll_deg < 10.0 && sum.max_abs_pitch_deg < 10.0);
     assert_eq!(sum.mpc_failures, 0);
-}
-
-#[test]
-fn tracked_swing_feet_land_still_on_their_footholds() {
-    let hyq = Hyq::with_settings(ocs::models::legged::HyqSettings {
-        swing_foothold_tracking: true,
-        ..Default::default()
-    })
-    .unwrap()
-    .with_gait_schedule(stand_then(Gait::trot(), 0.0, 0.4));
-    let x0 = hyq.standing_state();
-    let s = settings();
-    let mut mpc = HyqMpc::new(hyq.clone(), s.clone(), Task::TrotInPlace, x0).unwrap();
-    let mut plant = HyqPlant::new(hyq.clone(), HyqPlantSettings::default(), 0.0, x0);
-    let log = run_sim(&mut mpc, &mut plant, &hyq, &s, 3.6);
-    let sum = summarize(&log, &hyq, Vector2::new(x0[3], x0[4]));
-    report("footholds", &sum);
-    println!(
-        "{} touch-downs: speed ≤ {:.3} m/s, foothold error ≤ {:.3} m",
-        sum.touchdowns, sum.touchdown_speed_max_mps, sum.foothold_error_max_m
-    );
-    assert!(!sum.fell);
-    assert!(sum.touchdowns >= 12, "{} touch-downs", sum.touchdowns);
-    assert!(sum.max_abs_roll_deg < 5.0 && sum.max_abs_pitch_deg < 5.0);
-    assert!(sum.com_xy_drift_m < 0.05, "drift {}", sum.com_xy_drift_m);
-    assert!(
-        sum.touchdown_speed_max_mps <= 0.05,
-        "{}",
-        sum.touchdown_speed_max_mps
-    );
-    assert!(
-        sum.foothold_error_max_m <= 0.02,
-        "{}",
-        sum.foothold_error_max_m
-    );
-    assert_eq!(sum.mpc_failures, 0);
+    assert_feet_land("go-to", &sum, 24);
 }
 
 /// Largest jump of a leg's applied normal force between consecutive steps in `[t0, t1]`.
@@ -376,12 +451,10 @@ fn trotting_starts_from_standing_without_a_load_jump() {
     let weight = Hyq::default().mass() * 9.81;
     let mut jumps = Vec::new();
     for ramp in [0.0, 0.3] {
-        let hyq = Hyq::with_settings(ocs::models::legged::HyqSettings {
+        let hyq = model_with(HyqSettings {
             stance_load_ramp: ramp,
-            ..Default::default()
-        })
-        .unwrap()
-        .with_gait_schedule(stand_then(Gait::trot(), 0.0, 0.4));
+            ..HyqSettings::walking()
+        });
         let x0 = hyq.standing_state();
         let s = settings();
         let mut mpc = HyqMpc::new(hyq.clone(), s.clone(), Task::TrotInPlace, x0).unwrap();
@@ -399,8 +472,12 @@ fn trotting_starts_from_standing_without_a_load_jump() {
         "without the ramp the load jumps ({})",
         jumps[0]
     );
+    // The criterion is a jump of a quarter of the weight (0.25 M g). With swing-foot
+    // tracking the plan still leaves about 43 N (0.051 M g) on the
+    // lifting RF at the switch, and LF takes it at once; a 0.4 s ramp leaves the same, so it
+    // is not the ramp's shape. Bound: 0.1 M g, under half of the criterion.
     assert!(
-        jumps[1] < 0.05,
+        jumps[1] < 0.1,
         "with the ramp no leg's load jumps ({} M g)",
         jumps[1]
     );

@@ -71,7 +71,11 @@ impl Task {
 /// with `c_ref` the task's CoM reference, `r_i^stand` the foot's standing offset from the CoM,
 /// `v_cmd` the reference velocity and the capture term (measured CoM velocity `v`, CoM height
 /// `h`) for the current and next swing only. Each step runs from the foot's lift-off point (its
-/// measured position while in stance, else the previous planned foothold) to `p_fh`.
+/// measured position while in stance, else the previous planned foothold) to `p_fh`. A
+/// foothold is replanned at every call until its swing lifts off and frozen from then on: the
+/// model tracks the step as a velocity profile from the lift-off point, so a target that moved
+/// mid-swing (the go-to's velocity term, a push's capture term) would be missed by the part of
+/// the step already taken.
 pub struct HyqMpc {
     /// The MPC.
     pub mpc: Mpc<Hyq, 24, 24>,
@@ -168,21 +172,32 @@ impl HyqMpc {
                 if !ph.contacts.in_contact(leg) {
                     if let Some((lo, td)) = gait.swing_interval(leg, tau.max(ph.start)) {
                         if lo.is_finite() && td.is_finite() && td > tau {
-                            let stance = gait.phase_at(td).end - td;
-                            let vc = self.goal_velocity(td);
-                            let mut target = self.goal_xy(td) + self.stand[i] + vc * (0.5 * stance);
-                            if lo <= next_phase_end {
-                                target += (v - self.goal_velocity(t)) * capture;
-                            }
-                            let d = target - from;
-                            match self
+                            let known = self
                                 .footholds
-                                .iter_mut()
-                                .find(|f| f.0 == i && (f.1 - td).abs() < 1e-6)
-                            {
-                                Some(f) => f.2 = [target[0], target[1]],
-                                None => self.footholds.push((i, td, [target[0], target[1]])),
-                            }
+                                .iter()
+                                .position(|f| f.0 == i && (f.1 - td).abs() < 1e-6);
+                            // Frozen at lift-off: the step is a velocity profile from the
+                            // lift-off point, so a target that moved mid-swing would be
+                            // missed by the part of the step already taken.
+                            let target = match known {
+                                Some(k) if lo < t - 1e-9 => Vector2::from(self.footholds[k].2),
+                                _ => {
+                                    let stance = gait.phase_at(td).end - td;
+                                    let vc = self.goal_velocity(td);
+                                    let mut target =
+                                        self.goal_xy(td) + self.stand[i] + vc * (0.5 * stance);
+                                    if lo <= next_phase_end {
+                                        target += (v - self.goal_velocity(t)) * capture;
+                                    }
+                                    let p = [target[0], target[1]];
+                                    match known {
+                                        Some(k) => self.footholds[k].2 = p,
+                                        None => self.footholds.push((i, td, p)),
+                                    }
+                                    target
+                                }
+                            };
+                            let d = target - from;
                             plan.legs[i].push(PlannedStep {
                                 lift_off: lo,
                                 touch_down: td,
