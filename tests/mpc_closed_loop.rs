@@ -4,7 +4,8 @@
 use ocs::models::legged::{Gait, Hyq, HyqSettings};
 use ocs::mpc::{
     run, stand_then, summarize, Clock, HyqMpc, HyqPlant, HyqPlantSettings, MpcError, MpcSettings,
-    Plan, Planner, Plant, PlantError, Push, RunLog, RunOptions, StepReport, Summary, Task,
+    Plan, Planner, Plant, PlantError, Push, RunLog, RunOptions, SolverKind, StepReport, Summary,
+    Task,
 };
 use ocs::nalgebra::{SVector, Vector2};
 use ocs::SolverError;
@@ -181,6 +182,67 @@ fn recovers_from_a_push_with_mass_mismatch_and_noise() {
         },
         "push 150 N, +10 % mass and inertia, noise 1e-3",
     );
+}
+
+#[test]
+fn a_one_iteration_fastslq_mpc_runs_partitioned_from_its_second_call_on() {
+    let hyq = model();
+    let x0 = hyq.standing_state();
+    let s = MpcSettings {
+        solver: SolverKind::FastSlq,
+        ..settings()
+    };
+    assert_eq!(s.iterations_per_call, 1);
+    let mut mpc = HyqMpc::new(hyq.clone(), s.clone(), Task::TrotInPlace, x0).unwrap();
+    let mut plant = HyqPlant::new(hyq.clone(), HyqPlantSettings::default(), 0.0, x0);
+    let log = run_sim(&mut mpc, &mut plant, &hyq, &s, 1.0);
+    assert!(!log.fell);
+    assert_eq!(log.failures(), 0);
+    let (mut partitioned, mut grown) = (0, 0);
+    for w in log.calls.windows(2) {
+        let (prev, c) = (&w[0], &w[1]);
+        let f = c.fallbacks;
+        assert!(
+            !f.partitioned_to_sequential,
+            "call {} at {} s fell back to sequential",
+            c.call, c.t
+        );
+        if (c.tf - prev.tf).abs() > 1e-9 {
+            // The horizon grew by a mode: no previous value there, sequential, and logged so.
+            assert!(
+                !c.partitioned && f.no_previous_value,
+                "call {}: {f:?}",
+                c.call
+            );
+            grown += 1;
+        } else {
+            assert!(
+                c.partitioned && !f.no_previous_value,
+                "call {}: {f:?}",
+                c.call
+            );
+            partitioned += 1;
+        }
+        assert!(c.alpha > 0.0, "call {} took no step", c.call);
+    }
+    println!("{partitioned} partitioned calls, {grown} with a grown horizon");
+    // 60 calls: the first (cold), one at each of the two appends (0.4 s, 0.8 s), the rest.
+    assert_eq!(grown, 2);
+    assert!(partitioned >= 56, "{partitioned}");
+    // The solver's default merit weight: many calls take no step and fall back for nothing.
+    let mut s100 = s.clone();
+    s100.constraint_merit_weight = 100.0;
+    let mut mpc = HyqMpc::new(hyq.clone(), s100.clone(), Task::TrotInPlace, x0).unwrap();
+    let mut plant = HyqPlant::new(hyq.clone(), HyqPlantSettings::default(), 0.0, x0);
+    let log = run_sim(&mut mpc, &mut plant, &hyq, &s100, 1.0);
+    let wasted = log
+        .calls
+        .iter()
+        .skip(1)
+        .filter(|c| c.fallbacks.partitioned_to_sequential && c.alpha == 0.0)
+        .count();
+    println!("merit weight 100: {wasted} calls fell back and took no step");
+    assert!(wasted >= 5, "{wasted}");
 }
 
 /// A plant whose measurements are NaN in a time window.

@@ -48,9 +48,21 @@
 //!
 //! **FastSLQ across calls.** The solver keeps the previous solve's value function for a warm
 //! (`Start::Policy`) solve, so from the second call on the partitioned backward pass starts
-//! its partitions from it; a call whose horizon grew by a mode has no previous value on the
-//! new mode and runs sequentially (logged, `Fallbacks::no_previous_value`).
-//! [`Plan::partitioned`] and [`Plan::fallbacks`] report what ran.
+//! its partitions from it ([`Plan::partitioned`], [`Plan::fallbacks`] report what ran). Two
+//! things measured on the HyQ trot (`hyq_trot --solver fastslq --duration 2`, 120 calls):
+//! - Each call's nominal (the previous policy rolled out from the new measurement) violates
+//!   the contact equalities a little, and every step candidate applies the full constraint
+//!   correction; with the solver's default merit weight that made every step a merit
+//!   increase, so 37 calls redid the pass sequentially and 36 of them still took no step
+//!   (logged as partitioned → sequential; the prediction check had passed). The MPC's merit
+//!   weight ([`MpcSettings::constraint_merit_weight`]) values the restored feasibility: every
+//!   call from the second on takes a partitioned step, except
+//! - a call whose horizon grew by a mode (1 in 24 at 60 Hz): no previous value covers the
+//!   new mode, and it runs sequentially (logged, `Fallbacks::no_previous_value`). Holding the
+//!   previous value at the old `t_f` over the new mode instead was measured worse: the
+//!   prediction check then rejects the large steps such a call needs (the warm start's new
+//!   mode is far from optimal), so it either takes a small step (plan cost 66 instead of 16)
+//!   or falls back after a wasted partitioned pass (365 instead of 92 ms).
 //!
 //! [`TerminalSettings::tail_s`]: crate::TerminalSettings::tail_s
 

@@ -99,10 +99,22 @@ pub struct MpcSettings {
     /// Largest forward-pass step of the MPC's solver \[s\] (it sets the time grid): coarser is
     /// cheaper per iteration. Overrides `slq.forward.max_step`. Default 0.01.
     pub forward_max_step: f64,
+    /// Weight `w` of the state-input constraint ISE in the line-search merit
+    /// `cost + w · ISE(g₁)` of the MPC's solver. Overrides `slq.constraint_merit_weight`.
+    /// Default 1e4 (the solver's own default is 100). Why larger here: each call's nominal is
+    /// the previous policy rolled out from a new measurement, which violates the contact
+    /// equalities slightly, and every line-search candidate applies the full constraint
+    /// correction (`u_ff = ū + α l + l_e − L x̄`), whatever α. Measured on HyQ trotting: the
+    /// correction cuts the ISE from 7.2e-5 to 4.5e-6 and costs 0.021; at w = 100 that is a
+    /// merit increase for every α, so no step is taken and FastSLQ redoes the pass
+    /// sequentially for nothing (37 of 120 calls); at w = 1e4 every call from the second on
+    /// takes a step, and only the calls whose horizon grew run sequentially (no previous
+    /// value on the new mode).
+    pub constraint_merit_weight: f64,
     /// The terminal value: LQR weights and discount.
     pub terminal: TerminalSettings,
-    /// The remaining solver settings. `max_iterations`, `backward_pass`, `threads` and
-    /// `forward.max_step` are overridden by the fields above.
+    /// The remaining solver settings. `max_iterations`, `backward_pass`, `threads`,
+    /// `forward.max_step` and `constraint_merit_weight` are overridden by the fields above.
     pub slq: SlqSettings,
 }
 
@@ -120,6 +132,7 @@ impl Default for MpcSettings {
             sim_dt: 0.001,
             deadline_s: None,
             forward_max_step: 0.01,
+            constraint_merit_weight: 1e4,
             terminal: TerminalSettings::default(),
             slq: SlqSettings::default(),
         }
@@ -213,6 +226,9 @@ impl MpcSettings {
         if !(self.forward_max_step.is_finite() && self.forward_max_step > 0.0) {
             return bad("forward_max_step", "must be finite and positive");
         }
+        if !(self.constraint_merit_weight.is_finite() && self.constraint_merit_weight >= 0.0) {
+            return bad("constraint_merit_weight", "must be finite and non-negative");
+        }
         let t = &self.terminal;
         if !(t.state_weight_scale.is_finite() && t.state_weight_scale >= 0.0) {
             return bad(
@@ -247,6 +263,7 @@ impl MpcSettings {
         };
         s.threads = self.threads;
         s.forward.max_step = self.forward_max_step;
+        s.constraint_merit_weight = self.constraint_merit_weight;
         if self.deadline_s.is_some() {
             s.time_limit = self.deadline_s;
         }
@@ -395,6 +412,10 @@ mod tests {
             ("[mpc]\nmpc_rate_hz = 1500.0", "mpc_rate_hz"),
             ("[mpc]\nsim_dt = 0.005\nmpc_rate_hz = 250.0", "mpc_rate_hz"),
             ("[mpc]\ndelay_s = 0.6", "delay_s"),
+            (
+                "[mpc]\nconstraint_merit_weight = -1.0",
+                "constraint_merit_weight",
+            ),
             ("[mpc]\nmpc_rate_hz = -1.0", "mpc_rate_hz"),
             ("[mpc]\ndelay_s = nan", "delay_s"),
             ("[mpc]\ncontrol_rate_hz = 5000.0", "control_rate_hz"),
@@ -443,5 +464,6 @@ mod tests {
         assert_eq!(warm.backward_pass, BackwardPass::Partitioned);
         assert_eq!(warm.threads, 3);
         assert_eq!(warm.forward.max_step, 0.02);
+        assert_eq!(warm.constraint_merit_weight, 1e4);
     }
 }
