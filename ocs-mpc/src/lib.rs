@@ -32,10 +32,15 @@ pub mod task;
 
 pub use buffer::{PolicyBuffer, Stamped};
 pub use controller::Controller;
-pub use mpc::{extend_policy, feedback_corrected, GaitedSystem, Mpc, MpcError, Plan};
+pub use mpc::{
+    extend_policy, feedback_corrected, with_lqr_tail, GaitedSystem, LqrLaw, Mpc, MpcError, Plan,
+};
 pub use plant::{HyqPlant, HyqPlantSettings, Noise, Plant, PlantError, Push, StepReport};
 pub use report::{write_report, ReportError};
 pub use runtime::{fallen, run, CallLog, Clock, RunLog, RunOptions, StepLog};
-pub use settings::{MpcConfig, MpcSettings, MpcSettingsError, SolverKind, TerminalSettings};
+pub use settings::{
+    MpcConfig, MpcSettings, MpcSettingsError, SolverKind, TerminalSettings, MAX_DELAY_S,
+    MAX_MODES_AHEAD,
+};
 pub use summary::{summarize, Summary};
 pub use task::{stand_then, HyqMpc, Planner, Task};
