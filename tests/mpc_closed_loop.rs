@@ -535,7 +535,7 @@ fn trotting_starts_from_standing_without_a_load_jump() {
         jumps[0]
     );
     // The criterion is a jump of a quarter of the weight (0.25 M g). With swing-foot
-    // tracking the plan still leaves about 43 N (0.051 M g) on the
+    // tracking the plan still leaves 40-50 N (0.05-0.06 M g) on the
     // lifting RF at the switch, and LF takes it at once; a 0.4 s ramp leaves the same, so it
     // is not the ramp's shape. Bound: 0.1 M g, under half of the criterion.
     assert!(
