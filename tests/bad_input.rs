@@ -920,38 +920,10 @@ fn an_infeasible_limit_is_refused_up_front() {
     assert!(solve_with_limit(0.0).is_ok());
 }
 
-/// Was 113 s (diverging candidates integrated to the step limit) before the line search's
-/// divergence bound.
-#[test]
-fn hyq_from_a_pitched_state_returns_within_seconds() {
-    use ocs::models::legged::Hyq;
-    let r = guarded(Duration::from_secs(5), || {
-        let gait = GaitSchedule::periodic(Gait::pace(), 0.0).unwrap();
-        let hyq = Hyq::default().with_gait_schedule(gait);
-        let problem = hyq.problem(0.0, 1.2).unwrap();
-        let mut x0 = hyq.standing_state();
-        x0[1] += 0.3; // pitch [rad]
-        let operating = |_t: f64, mode: Mode| hyq.gravity_compensating_input(mode);
-        let settings = SlqSettings {
-            max_iterations: 2,
-            threads: 1,
-            ..SlqSettings::default()
-        };
-        let mut solver = Slq::new(settings).unwrap();
-        let start = std::time::Instant::now();
-        let r = solver
-            .solve_from(&problem, 0.0, &x0, ocs::Start::Operating(&operating))
-            .map(|s| s.status)
-            .map_err(|e| e.to_string());
-        (r, start.elapsed())
-    });
-    // Ok or Err, but within seconds (the thread of a case that hangs is left behind).
-    assert!(r.is_ok(), "{}", r.unwrap_err());
-}
-
-/// HyQ from perturbed standing states (the slow cases found with the issue: 13–85 s for one
-/// or two iterations, before the line search's divergence bound): each returns, `Ok` or
-/// `Err`, within seconds. Set `OCS_PRINT_HYQ_STARTS=1` to print each case's time and outcome.
+/// HyQ from perturbed standing states (the slow cases found with the issue: 13–113 s for one
+/// or two iterations, diverging line-search candidates integrated to the step limit, before
+/// the line search's divergence bound): each returns, `Ok` or `Err`, within seconds (0.01–0.2 s
+/// each measured here). Set `OCS_PRINT_HYQ_STARTS=1` to print each case's time and outcome.
 #[test]
 fn hyq_from_perturbed_states_returns_within_seconds() {
     use ocs::models::legged::Hyq;
