@@ -33,6 +33,38 @@ pub const fn chunk_width(n: usize) -> usize {
     }
 }
 
+/// Whether `#[ocs::system]` differentiates a function of `n` variables from a recorded tape
+/// ([`trace`](crate::trace)) by default: when dual numbers need more than one pass.
+///
+/// With one pass (`n ≤ 8`) the dual evaluation is already a single run of the function and
+/// the tape's capture run plus its passes cost more (cartpole and the switched linear
+/// system stay on dual numbers); `#[ocs::system(tape = true | false)]` overrides.
+pub const fn use_tape(n: usize) -> bool {
+    n > 8
+}
+
+/// [`jacobian`] from the function's tape when `tapes` is given and the structure can be taped
+/// ([`trace::jacobian`](crate::trace::jacobian)), else by dual numbers. Same contract.
+#[inline]
+pub fn jacobian_with<F, const NX: usize, const NU: usize, const W: usize>(
+    tapes: Option<&crate::trace::TapeCache>,
+    f: &F,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    mut value: impl FnMut(usize, f64),
+    mut deriv: impl FnMut(usize, usize, f64),
+) -> (usize, usize)
+where
+    F: XuFunction<NX, NU>,
+{
+    if let Some(tapes) = tapes {
+        if let Some(r) = crate::trace::jacobian(tapes, f, x, u, &mut value, &mut deriv) {
+            return r;
+        }
+    }
+    jacobian::<F, NX, NU, W>(f, x, u, value, deriv)
+}
+
 /// A function of `(x, u)` that can be evaluated with any [`Scalar`]; `#[ocs::system]` wraps each
 /// model function (with its mode and time fixed) in one of these.
 pub trait XuFunction<const NX: usize, const NU: usize> {
@@ -273,10 +305,28 @@ pub fn residual_jacobian<F, const NX: usize, const NU: usize, const M: usize, co
 ) where
     F: XuFunction<NX, NU>,
 {
+    residual_jacobian_with::<F, NX, NU, M, W>(None, f, x, u, jx, ju, r)
+}
+
+/// [`residual_jacobian`], from the function's tape when `tapes` is given (see
+/// [`jacobian_with`]).
+#[inline]
+pub fn residual_jacobian_with<F, const NX: usize, const NU: usize, const M: usize, const W: usize>(
+    tapes: Option<&crate::trace::TapeCache>,
+    f: &F,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    jx: &mut SMatrix<f64, M, NX>,
+    ju: &mut SMatrix<f64, M, NU>,
+    r: &mut SVector<f64, M>,
+) where
+    F: XuFunction<NX, NU>,
+{
     r.fill(0.0);
     jx.fill(0.0);
     ju.fill(0.0);
-    jacobian::<F, NX, NU, W>(
+    jacobian_with::<F, NX, NU, W>(
+        tapes,
         f,
         x,
         u,
@@ -295,6 +345,61 @@ pub fn residual_jacobian<F, const NX: usize, const NU: usize, const M: usize, co
             }
         },
     );
+}
+
+/// The Gauss-Newton expansion of `½‖r‖²` from the residual's Jacobian blocks `J_x`, `J_u`:
+/// value `½rᵀr`, `𝐪 = J_xᵀr`, `𝐫 = J_uᵀr`, `Q = J_xᵀJ_x`, `R = J_uᵀJ_u`, `P = J_xᵀJ_u`.
+///
+/// Row by row over each row's nonzero entries only: tracking residuals (one variable per row)
+/// cost `O(M)` instead of the dense products' `O(M (NX + NU)²)`. A zero entry contributes
+/// nothing (an infinite or NaN entry is kept, so it still poisons the blocks it touches).
+pub fn gauss_newton_into<const NX: usize, const NU: usize, const M: usize>(
+    jx: &SMatrix<f64, M, NX>,
+    ju: &SMatrix<f64, M, NU>,
+    r: &SVector<f64, M>,
+    out: &mut CostQuadratic<NX, NU>,
+) {
+    out.value = r.norm_squared() * 0.5;
+    out.dx.fill(0.0);
+    out.du.fill(0.0);
+    out.dxx.fill(0.0);
+    out.duu.fill(0.0);
+    out.dxu.fill(0.0);
+    let mut ix = [0usize; NX];
+    let mut iu = [0usize; NU];
+    for i in 0..M {
+        let mut nx = 0;
+        for j in 0..NX {
+            if jx[(i, j)] != 0.0 {
+                ix[nx] = j;
+                nx += 1;
+            }
+        }
+        let mut nu = 0;
+        for j in 0..NU {
+            if ju[(i, j)] != 0.0 {
+                iu[nu] = j;
+                nu += 1;
+            }
+        }
+        for &a in &ix[..nx] {
+            let va = jx[(i, a)];
+            out.dx[a] += va * r[i];
+            for &b in &ix[..nx] {
+                out.dxx[(a, b)] += va * jx[(i, b)];
+            }
+            for &b in &iu[..nu] {
+                out.dxu[(a, b)] += va * ju[(i, b)];
+            }
+        }
+        for &a in &iu[..nu] {
+            let va = ju[(i, a)];
+            out.du[a] += va * r[i];
+            for &b in &iu[..nu] {
+                out.duu[(a, b)] += va * ju[(i, b)];
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -366,6 +471,56 @@ mod tests {
         assert_eq!((n, o), (2, 0));
         assert_eq!(val, [11.0, 0.0]);
         assert_eq!(jac, [[5.0, 0.0, 2.0, 0.0, 1.0], [0.0, 4.0, 0.0, -1.0, 0.0]]);
+    }
+
+    #[test]
+    fn sparse_gauss_newton_equals_the_dense_products() {
+        let jx = SMatrix::<f64, 4, 3>::from_fn(|i, j| {
+            if (i + j) % 3 == 0 {
+                0.0
+            } else {
+                (i * 3 + j) as f64 * 0.7 - 2.0
+            }
+        });
+        let ju = SMatrix::<f64, 4, 2>::from_fn(|i, j| {
+            if i == j {
+                1.5
+            } else if i == 3 {
+                -0.3
+            } else {
+                0.0
+            }
+        });
+        let r = SVector::<f64, 4>::from([0.3, -1.2, 2.0, 0.5]);
+        let mut out = CostQuadratic::<3, 2>::default();
+        gauss_newton_into(&jx, &ju, &r, &mut out);
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-13 * (1.0 + b.abs());
+        assert!(close(out.value, 0.5 * r.norm_squared()));
+        assert!(out
+            .dx
+            .iter()
+            .zip((jx.transpose() * r).iter())
+            .all(|(a, b)| close(*a, *b)));
+        assert!(out
+            .du
+            .iter()
+            .zip((ju.transpose() * r).iter())
+            .all(|(a, b)| close(*a, *b)));
+        assert!(out
+            .dxx
+            .iter()
+            .zip((jx.transpose() * jx).iter())
+            .all(|(a, b)| close(*a, *b)));
+        assert!(out
+            .duu
+            .iter()
+            .zip((ju.transpose() * ju).iter())
+            .all(|(a, b)| close(*a, *b)));
+        assert!(out
+            .dxu
+            .iter()
+            .zip((jx.transpose() * ju).iter())
+            .all(|(a, b)| close(*a, *b)));
     }
 
     #[test]

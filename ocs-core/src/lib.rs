@@ -8,6 +8,7 @@ pub mod lqr;
 pub mod problem;
 pub mod scalar;
 pub mod slq;
+pub mod trace;
 pub mod trajectory;
 
 pub use check::{check_derivatives, DerivativeReport, EvalPoint};

@@ -15,6 +15,7 @@ struct Args {
     states: Expr,
     inputs: Expr,
     chunk: Option<Expr>,
+    tape: Option<Expr>,
 }
 
 fn parse_args(attr: TokenStream) -> syn::Result<Args> {
@@ -22,7 +23,7 @@ fn parse_args(attr: TokenStream) -> syn::Result<Args> {
         Punctuated::<MetaNameValue, Token![,]>::parse_terminated,
         attr.clone(),
     )?;
-    let (mut states, mut inputs, mut chunk) = (None, None, None);
+    let (mut states, mut inputs, mut chunk, mut tape) = (None, None, None, None);
     for m in metas {
         let name = m
             .path
@@ -33,10 +34,11 @@ fn parse_args(attr: TokenStream) -> syn::Result<Args> {
             "states" => &mut states,
             "inputs" => &mut inputs,
             "chunk" => &mut chunk,
+            "tape" => &mut tape,
             _ => {
                 return Err(Error::new_spanned(
                     &m.path,
-                    "unknown argument: expected `states = NX`, `inputs = NU` or `chunk = W`",
+                    "unknown argument: expected `states = NX`, `inputs = NU`, `chunk = W` or `tape = true|false`",
                 ))
             }
         };
@@ -55,6 +57,7 @@ fn parse_args(attr: TokenStream) -> syn::Result<Args> {
         states: states.ok_or_else(|| missing("states"))?,
         inputs: inputs.ok_or_else(|| missing("inputs"))?,
         chunk,
+        tape,
     })
 }
 
@@ -612,6 +615,22 @@ fn generate(
         Some(c) => quote!(#c),
         None => quote!(#core::ad::chunk_width(__NX)),
     };
+    let (tape, tape_x) = match &args.tape {
+        Some(t) => (quote!(#t), quote!(#t)),
+        None => (
+            quote!(#core::ad::use_tape(__NX + __NU)),
+            quote!(#core::ad::use_tape(__NX)),
+        ),
+    };
+    // Each use site gets its own cache of tapes: a `static` in a block.
+    let tapes = quote!({
+        static __TAPES: #core::trace::TapeCache = #core::trace::TapeCache::new();
+        if __TAPE { ::core::option::Option::Some(&__TAPES) } else { ::core::option::Option::None }
+    });
+    let tapes_x = quote!({
+        static __TAPES: #core::trace::TapeCache = #core::trace::TapeCache::new();
+        if __TAPE_X { ::core::option::Option::Some(&__TAPES) } else { ::core::option::Option::None }
+    });
     let self_ty = &imp.self_ty;
     let (impl_g, _, where_c) = imp.generics.split_for_impl();
     let empty = quote!();
@@ -666,7 +685,7 @@ fn generate(
         #[inline]
         fn flow_linear(&self, mode: #core::Mode, t: f64, x: &#x_ty, u: &#u_ty, out: &mut #core::FlowLinear<__NX, __NU>) {
             let #core::FlowLinear { value, a, b } = out;
-            #core::ad::jacobian::<_, __NX, __NU, __W>(
+            #core::ad::jacobian_with::<_, __NX, __NU, __W>(#tapes,
                 &#flow_ad(self, mode, t), x, u,
                 |i, v| value[i] = v,
                 |i, j, v| if j < __NX { a[(i, j)] = v } else { b[(i, j - __NX)] = v },
@@ -696,13 +715,8 @@ fn generate(
                     let mut jx = #na::SMatrix::<f64, __M, __NX>::zeros();
                     let mut ju = #na::SMatrix::<f64, __M, __NU>::zeros();
                     let mut r = #na::SVector::<f64, __M>::zeros();
-                    #core::ad::residual_jacobian::<_, __NX, __NU, __M, __W>(&#rc_ad(self, mode, t), x, u, &mut jx, &mut ju, &mut r);
-                    out.value = r.norm_squared() * 0.5;
-                    out.dx.gemv_tr(1.0, &jx, &r, 0.0);
-                    out.du.gemv_tr(1.0, &ju, &r, 0.0);
-                    out.dxx.gemm_tr(1.0, &jx, &jx, 0.0);
-                    out.duu.gemm_tr(1.0, &ju, &ju, 0.0);
-                    out.dxu.gemm_tr(1.0, &jx, &ju, 0.0);
+                    #core::ad::residual_jacobian_with::<_, __NX, __NU, __M, __W>(#tapes,&#rc_ad(self, mode, t), x, u, &mut jx, &mut ju, &mut r);
+                    #core::ad::gauss_newton_into(&jx, &ju, &r, out);
                 }
             }
         }
@@ -742,7 +756,7 @@ fn generate(
                             let mut jx = #na::SMatrix::<f64, __M, __NX>::zeros();
                             let mut ju = #na::SMatrix::<f64, __M, 0>::zeros();
                             let mut r = #na::SVector::<f64, __M>::zeros();
-                            #core::ad::residual_jacobian::<_, __NX, 0, __M, __WX>(&#ad(self, mode, t), x, &#empty_u, &mut jx, &mut ju, &mut r);
+                            #core::ad::residual_jacobian_with::<_, __NX, 0, __M, __WX>(#tapes_x,&#ad(self, mode, t), x, &#empty_u, &mut jx, &mut ju, &mut r);
                             out.value = r.norm_squared() * 0.5;
                             out.dx.gemv_tr(1.0, &jx, &r, 0.0);
                             out.dxx.gemm_tr(1.0, &jx, &jx, 0.0);
@@ -821,7 +835,7 @@ fn generate(
                 fn state_input_equality_linear(&self, mode: #core::Mode, t: f64, x: &#x_ty, u: &#u_ty, out: &mut #core::StateInputEqualityLq<__NX, __NU>) -> Result<(), #core::ModelError> {
                     let #core::StateInputEqualityLq { count, c, d, e } = out;
                     c.fill(0.0); d.fill(0.0); e.fill(0.0);
-                    let (n, over) = #core::ad::jacobian::<_, __NX, __NU, __W>(
+                    let (n, over) = #core::ad::jacobian_with::<_, __NX, __NU, __W>(#tapes,
                         &#ad(self, mode, t), x, u,
                         |i, v| if i < __NU { e[i] = v },
                         |i, j, v| if i < __NU { if j < __NX { c[(i, j)] = v } else { d[(i, j - __NX)] = v } },
@@ -865,7 +879,7 @@ fn generate(
                 fn state_equality_linear(&self, mode: #core::Mode, t: f64, x: &#x_ty, out: &mut #core::StateEqualityLq<__NX>) -> Result<(), #core::ModelError> {
                     let #core::StateEqualityLq { count, f, h } = out;
                     f.fill(0.0); h.fill(0.0);
-                    let (n, over) = #core::ad::jacobian::<_, __NX, 0, __WX>(
+                    let (n, over) = #core::ad::jacobian_with::<_, __NX, 0, __WX>(#tapes_x,
                         &#ad(self, mode, t), x, &#empty_u,
                         |i, v| if i < __NX { h[i] = v },
                         |i, j, v| if i < __NX { f[(i, j)] = v },
@@ -904,7 +918,7 @@ fn generate(
                 fn inequality_linear(&self, mode: #core::Mode, t: f64, x: &#x_ty, u: &#u_ty, out: &mut #core::InequalityLq) -> Result<(), #core::ModelError> {
                     let #core::InequalityLq { count, value, dx, du } = out;
                     let rows = value.len();
-                    let (n, over) = #core::ad::jacobian::<_, __NX, __NU, __W>(
+                    let (n, over) = #core::ad::jacobian_with::<_, __NX, __NU, __W>(#tapes,
                         &#ad(self, mode, t), x, u,
                         |i, v| if i < rows { value[i] = v },
                         |i, j, v| if i < rows { if j < __NX { dx[(i, j)] = v } else { du[(i, j - __NX)] = v } },
@@ -924,6 +938,10 @@ fn generate(
             const __W: usize = #chunk;
             #[allow(dead_code)]
             const __WX: usize = #chunk_x;
+            #[allow(dead_code)]
+            const __TAPE: bool = #tape;
+            #[allow(dead_code)]
+            const __TAPE_X: bool = #tape_x;
             #(#capacity_asserts)*
             #(#defs)*
             #costate_def

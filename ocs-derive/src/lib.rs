@@ -2,7 +2,8 @@
 //!
 //! It reads an `impl` block of scalar-generic model functions, keeps them as written, and
 //! generates `impl SwitchedSystem<NX, NU>`: `f64` evaluation and exact derivatives by
-//! forward-mode dual numbers (see `ocs_core::ad`). See `ocs_core::SwitchedSystem` and the
+//! forward-mode dual numbers (see `ocs_core::ad`), taken over a recorded tape of the function
+//! when it has more than 8 variables (see `ocs_core::trace`). See `ocs_core::SwitchedSystem` and the
 //! `custom_system` example for the user-facing documentation.
 
 mod expand;
@@ -12,7 +13,7 @@ use proc_macro::TokenStream;
 /// Turns an `impl` block of scalar-generic model functions into a `SwitchedSystem`.
 ///
 /// ```text
-/// #[ocs::system(states = 4, inputs = 1)]          // optional: chunk = W
+/// #[ocs::system(states = 4, inputs = 1)]          // optional: chunk = W, tape = true/false
 /// impl MyModel {
 ///     #[flow]                  fn f<S: Scalar>(&self, mode: Mode, t: f64, x: &SVector<S, 4>, u: &SVector<S, 1>) -> SVector<S, 4>
 ///     #[running_cost]          fn l<S: Scalar>(&self, mode, t, x, u) -> S

@@ -67,3 +67,27 @@ fn fast_model_methods_do_not_allocate() {
         assert_eq!(n, 0, "{mode:?}: {n} allocations");
     }
 }
+
+/// The macro reference differentiates from recorded tapes: recording allocates (once per
+/// structure and thread), every later LQ point of a recorded structure allocates nothing.
+/// (Warm-up and measurement share `t`: a swing target that is exactly 0 at one time and not
+/// at another is a different structure, recorded once on first sight.)
+#[test]
+fn reference_model_allocates_nothing_once_its_tapes_are_recorded() {
+    let hyq = Hyq::default();
+    let reference = hyq.reference();
+    let mut x = hyq.standing_state();
+    let mut lq = reference.create_lq_point();
+    let mut term = Default::default();
+    for mode in (0..16).map(Mode) {
+        let u = hyq.gravity_compensating_input(mode);
+        reference.lq_model(mode, 0.2, &x, &u, &mut lq).unwrap();
+        reference.terminal_cost_quadratic(mode, 0.2, &x, &mut term);
+        x[13] += 0.01;
+        let n = allocations(|| {
+            reference.lq_model(mode, 0.2, &x, &u, &mut lq).unwrap();
+            reference.terminal_cost_quadratic(mode, 0.2, &x, &mut term);
+        });
+        assert_eq!(n, 0, "{mode:?}: {n} allocations");
+    }
+}
