@@ -26,8 +26,9 @@ const STANCE: Mode = Mode(0);
 const FLIGHT: Mode = Mode(1);
 
 /// 2. The model functions, each written once and generic over the scalar `S`. The macro
-///    generates the `f64` evaluation and exact derivatives (forward-mode dual numbers) and
-///    implements `SwitchedSystem<2, 1>`. Every function takes the mode and the time, so one
+///    generates the `f64` evaluation and exact derivatives (forward-mode dual numbers; for
+///    models of more than 8 variables the Jacobians come from a recorded tape of the
+///    function, see `ocs::core::trace`) and implements `SwitchedSystem<2, 1>`. Every function takes the mode and the time, so one
 ///    function serves all modes.
 #[ocs::system(states = 2, inputs = 1)]
 impl Hopper {
