@@ -27,7 +27,19 @@
 //! The derivatives are those of forward-mode dual numbers over the same operations (the
 //! chain rule applied to the same local derivatives, in a different order), so they agree with
 //! [`ad::jacobian`](crate::ad::jacobian) to rounding. Tapes are immutable after recording and
-//! shared by all threads ([`TapeCache`]); the scratch of the passes is per thread.
+//! shared by all threads ([`TapeCache`]); the scratch of the passes is per thread and grows
+//! once, so calls on a recorded structure allocate nothing.
+//!
+//! num-dual stays the forward-mode engine: every local derivative beyond the four arithmetic
+//! operations is num-dual's (`Dual64` evaluated at the node), the propagation is forward mode
+//! (directional derivatives carried from the inputs to the outputs), and Hessians, small
+//! models (≤ 8 variables, [`use_tape`](crate::ad::use_tape)) and every structure that cannot be
+//! taped use num-dual's dual numbers directly.
+//!
+//! Semantics that differ from plain dual numbers: none in the derivatives. Comparisons and
+//! [`Scalar::value`] see the value, as with dual numbers; `mul_add` is unfused, as num-dual's.
+//! A multiplication by a constant 0 yields a structural zero (its value is still computed, so
+//! a NaN or infinite factor still shows in the value, but its derivative is 0 rather than NaN).
 
 use crate::ad::XuFunction;
 use crate::problem::ConstraintValues;
@@ -192,8 +204,8 @@ fn partials_dual(op: Op, p: i32, a: f64, b: f64) -> (f64, f64, f64) {
         Op::Powf => binary(|x, y| x.powf(y)),
         Op::Atan2 => binary(|x, y| x.atan2(y)),
         Op::Hypot => binary(|x, y| x.hypot(y)),
-        Op::Max => binary(|x, y| RealField::max(x, y)),
-        Op::Min => binary(|x, y| RealField::min(x, y)),
+        Op::Max => binary(RealField::max),
+        Op::Min => binary(RealField::min),
         Op::Copysign => binary(|x, y| x.copysign(y)),
         Op::Input | Op::Const | Op::Add | Op::Sub | Op::Mul | Op::Div | Op::Neg => {
             partials(op, p, a, b)
@@ -1475,12 +1487,15 @@ mod tests {
         }
     }
 
+    /// Values and Jacobian rows from the tape, then from dual numbers.
+    type ValuesAndJacobians = (Vec<f64>, Vec<Vec<f64>>, Vec<f64>, Vec<Vec<f64>>);
+
     fn both<F: XuFunction<NX, NU>, const NX: usize, const NU: usize>(
         f: &F,
         cache: &TapeCache,
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
-    ) -> (Vec<f64>, Vec<Vec<f64>>, Vec<f64>, Vec<Vec<f64>>) {
+    ) -> ValuesAndJacobians {
         let n = NX + NU;
         let mut v1 = vec![f64::NAN; 64];
         let mut j1 = vec![vec![f64::NAN; n]; 64];

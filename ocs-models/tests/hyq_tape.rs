@@ -2,7 +2,7 @@
 //! variables) agrees with dual numbers over the same functions, in every mode, and a macro
 //! model that branches on its state stays exact on both sides of the branch.
 
-use nalgebra::{DVector, SVector};
+use nalgebra::SVector;
 use ocs_core::ad::{self, XuFunction};
 use ocs_core::{
     ConstraintVec, FlowLinear, InequalityLq, Mode, Scalar, StateInputEqualityLq, SwitchedSystem,
@@ -73,13 +73,13 @@ fn reference_tapes_agree_with_dual_numbers_in_every_mode() {
         let (_, v, j) = dual(&Flow(&r, mode, t), &x, &u);
         for i in 0..24 {
             close(flow.value[i], v[i], "flow");
-            for k in 0..48 {
+            for (k, &dual_d) in j[i].iter().enumerate() {
                 let d = if k < 24 {
                     flow.a[(i, k)]
                 } else {
                     flow.b[(i, k - 24)]
                 };
-                close(d, j[i][k], &format!("flow ∂{i}/∂{k}"));
+                close(d, dual_d, &format!("flow ∂{i}/∂{k}"));
             }
         }
         r.state_input_equality_linear(mode, t, &x, &u, &mut eq)
@@ -88,13 +88,13 @@ fn reference_tapes_agree_with_dual_numbers_in_every_mode() {
         assert_eq!(eq.count, n);
         for i in 0..n {
             close(eq.e[i], v[i], "contact");
-            for k in 0..48 {
+            for (k, &dual_d) in j[i].iter().enumerate() {
                 let d = if k < 24 {
                     eq.c[(i, k)]
                 } else {
                     eq.d[(i, k - 24)]
                 };
-                close(d, j[i][k], &format!("contact ∂{i}/∂{k}"));
+                close(d, dual_d, &format!("contact ∂{i}/∂{k}"));
             }
         }
         r.inequality_linear(mode, t, &x, &u, &mut ineq).unwrap();
@@ -102,13 +102,13 @@ fn reference_tapes_agree_with_dual_numbers_in_every_mode() {
         assert_eq!(ineq.count, n);
         for i in 0..n {
             close(ineq.value[i], v[i], "inequality");
-            for k in 0..48 {
+            for (k, &dual_d) in j[i].iter().enumerate() {
                 let d = if k < 24 {
                     ineq.dx[(i, k)]
                 } else {
                     ineq.du[(i, k - 24)]
                 };
-                close(d, j[i][k], &format!("inequality ∂{i}/∂{k}"));
+                close(d, dual_d, &format!("inequality ∂{i}/∂{k}"));
             }
         }
     }
@@ -178,5 +178,4 @@ fn branching_macro_model_is_exact_on_both_sides() {
             close(out.b[(i, 0)], du, "∂f/∂u");
         }
     }
-    let _ = DVector::<f64>::zeros(0);
 }
