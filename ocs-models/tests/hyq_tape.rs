@@ -7,7 +7,7 @@ use ocs_core::ad::{self, XuFunction};
 use ocs_core::{
     ConstraintVec, FlowLinear, InequalityLq, Mode, Scalar, StateInputEqualityLq, SwitchedSystem,
 };
-use ocs_models::legged::{Hyq, HyqReference, HYQ_INEQUALITY_CAPACITY};
+use ocs_models::legged::{Hyq, HyqReference, HyqSettings, HYQ_INEQUALITY_CAPACITY};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -21,8 +21,8 @@ impl XuFunction<24, 24> for Flow<'_> {
 }
 struct Contact<'a>(&'a HyqReference, Mode, f64);
 impl XuFunction<24, 24> for Contact<'_> {
-    type Output<S: Scalar> = ConstraintVec<S, 16>;
-    fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> ConstraintVec<S, 16> {
+    type Output<S: Scalar> = ConstraintVec<S, 24>;
+    fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> ConstraintVec<S, 24> {
         self.0.contact_constraints(self.1, self.2, x, u)
     }
 }
@@ -54,7 +54,16 @@ fn close(a: f64, b: f64, what: &str) {
 
 #[test]
 fn reference_tapes_agree_with_dual_numbers_in_every_mode() {
-    let hyq = Hyq::default();
+    // The paper's model and the MPC's (swing-foot tracking and the stance load ramp).
+    for hyq in [
+        Hyq::default(),
+        Hyq::with_settings(HyqSettings::walking()).unwrap(),
+    ] {
+        agree_in_every_mode(&hyq);
+    }
+}
+
+fn agree_in_every_mode(hyq: &Hyq) {
     let r = hyq.reference();
     let mut rng = ChaCha8Rng::seed_from_u64(14);
     let mut flow = FlowLinear::<24, 24>::default();
