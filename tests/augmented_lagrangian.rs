@@ -1,14 +1,13 @@
 //! State-only equalities to the exact optimum: a point mass whose middle mode runs along a
 //! rail `y = 0.2`, against the exactly constrained optimum in closed form (continuous time,
-//! no grid). The paper's penalty stays far off; the augmented Lagrangian gets measurably
-//! closer with a hundredth of the penalty, but not yet to the optimum: on the rail the
-//! optimal multiplier has impulses at the junctions (the state must arrive on the rail at
-//! rest), which the method-of-multipliers update builds up only slowly.
+//! no grid). The paper's penalty stays far off; the augmented Lagrangian, whose junction
+//! conditions make the state arrive on the rail at rest (the optimal multiplier has an
+//! impulse and a dipole at each junction), reaches the optimum.
 
 use ocs::nalgebra::{Matrix2, SVector, Vector2};
 use ocs::{
-    ConstraintVec, Mode, ModeSchedule, Problem, Scalar, Slq, SlqSettings, Solution,
-    StateConstraintMethod, Status,
+    ConstraintVec, IntegratorSettings, Mode, ModeSchedule, Problem, Scalar, Slq, SlqSettings,
+    Solution, StateConstraintMethod, Status,
 };
 
 /// y'' = a; cost ½ r a², and at the final time ½ w ‖x − x_f‖² (mode 2 only).
@@ -108,8 +107,17 @@ fn rail_violation(sol: &Solution<2, 1>) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The largest |ẏ| at the junctions (t = 1 and 2): the state must meet the rail at rest.
+fn junction_speed(sol: &Solution<2, 1>) -> f64 {
+    let t = &sol.trajectory;
+    (0..t.len())
+        .filter(|&k| (t.times[k] - 1.0).abs() < 1e-12 || (t.times[k] - 2.0).abs() < 1e-12)
+        .map(|k| t.states[k][1].abs())
+        .fold(0.0, f64::max)
+}
+
 #[test]
-fn the_augmented_lagrangian_gets_closer_to_the_exactly_constrained_optimum_than_the_penalty() {
+fn the_augmented_lagrangian_reaches_the_exactly_constrained_optimum() {
     let reference = exact_cost();
     let penalty = solve(SlqSettings {
         max_iterations: 60,
@@ -122,30 +130,36 @@ fn the_augmented_lagrangian_gets_closer_to_the_exactly_constrained_optimum_than_
         gap * 100.0,
         rail_violation(&penalty)
     );
+    // A 5 ms grid: the line search cannot resolve merit changes below the policy's
+    // re-interpolation on each new nominal grid (O(h²) times the feedback gain, which the
+    // junction terms make large near the switches); on the default 10 ms grid the solve ends
+    // `Stalled` at 0.07 % in cost and 4e-4 off the rail. ρ starts at 10 and grows only when
+    // an update does not cut the violation to a quarter.
     let al = solve(SlqSettings {
         state_constraints: StateConstraintMethod::AugmentedLagrangian,
         state_penalty: 10.0,
         state_penalty_max: 1e5,
-        max_iterations: 200,
-        constraint_tolerance: 1e-12,
+        max_iterations: 400,
+        constraint_tolerance: 1e-14,
+        forward: IntegratorSettings {
+            max_step: 0.005,
+            ..IntegratorSettings::default()
+        },
         ..SlqSettings::default()
     });
     let rel = (al.cost - reference) / reference;
-    let off = rail_violation(&al);
+    let (off, speed) = (rail_violation(&al), junction_speed(&al));
     println!(
-        "augmented Lagrangian (ρ ≤ 1e5): {:?} after {} iterations, cost {} vs exact {reference}: {:.3e}, {off:.1e} off the rail",
+        "augmented Lagrangian: {:?} after {} iterations, cost {} vs exact {reference}: {rel:.3e}, {off:.1e} off the rail, {speed:.1e} m/s across it at the junctions",
         al.status,
         al.iterations.len(),
         al.cost,
-        rel
     );
-    // Measured: penalty (ρ ≤ 1e6) −13.0 % and 1.1e-3 off the rail, the augmented Lagrangian
-    // (ρ ≤ 1e5, 200 iterations) −5.8 % and 2.0e-4 off. The target (0.1 %, 1e-6) needs junction multipliers (open).
+    // The targets: 0.1 % in cost, 1e-6 in violation (measured 1.8e-5 and 1.5e-7, the
+    // speed 8.8e-7 m/s; before the junction terms −5.8 % and 2e-4 off the rail).
+    assert!(gap < -0.1, "the penalty stays {gap} off");
     assert!(al.status != Status::Stalled);
-    assert!(
-        gap < 0.0 && rel < 0.0,
-        "both stay below the constrained optimum"
-    );
-    assert!(rel.abs() < 0.75 * gap.abs(), "{rel} vs {gap}");
-    assert!(off < 0.5 * rail_violation(&penalty), "{off} off the rail");
+    assert!(rel.abs() < 1e-3, "{rel:e} from the exact optimum");
+    assert!(off < 1e-6, "{off:e} off the rail");
+    assert!(speed < 1e-5, "{speed:e} m/s across the rail at a junction");
 }

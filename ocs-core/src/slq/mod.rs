@@ -18,6 +18,7 @@
 //! penalty `½ρ‖g₂‖²` with ρ growing each iteration.
 
 mod backward;
+mod junction;
 mod multipliers;
 pub mod riccati;
 pub(crate) mod rollout;
@@ -36,6 +37,7 @@ use crate::problem::{
 use crate::trajectory::{FinalValue, InputProjection, Policy, Trajectory, ValueFunction};
 use backward::backward_pass;
 use backward::partitioned::{self as fastslq, Partition};
+use junction::JunctionScratch;
 use multipliers::{phr, Multipliers};
 use nalgebra::{DVector, SMatrix, SVector};
 use rayon::prelude::*;
@@ -349,6 +351,10 @@ struct Workspace<const NX: usize, const NU: usize> {
     /// Linearised inequalities for the feasibility check of the initial nominal.
     feasibility: InequalityLq,
     state_capacity: usize,
+    /// Junction evaluations and the junction terms' expansions by time (augmented-Lagrangian
+    /// state-only equalities).
+    junction: Box<JunctionScratch<NX, NU>>,
+    junction_lq: Vec<(f64, TerminalQuadratic<NX>)>,
 }
 
 impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
@@ -381,6 +387,8 @@ impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
             h: DVector::zeros(inequality_capacity),
             feasibility: InequalityLq::new(inequality_capacity, NX, NU),
             state_capacity,
+            junction: Box::default(),
+            junction_lq: Vec::new(),
         }
     }
 }
@@ -704,6 +712,10 @@ where
     let projection = input_projection(settings);
     let mut operating = false;
     let mut rho = settings.state_penalty;
+    // The state-only violation at the last multiplier update: with the augmented Lagrangian ρ
+    // grows only when an update did not cut it to a quarter (the usual rule of multiplier
+    // methods: a larger ρ only where the multipliers alone do not make progress).
+    let mut last_violation = f64::INFINITY;
     let state_al = settings.state_constraints == StateConstraintMethod::AugmentedLagrangian;
     let ineq_al = settings.inequality.augmented_lagrangian();
     let uses_multipliers = state_al || ineq_al.is_some();
@@ -942,8 +954,9 @@ where
         // --- Phase 3: convergence (the rule is documented on `Status`).
         let scale = merit.abs().max(1.0);
         let tol = settings.constraint_tolerance;
-        let feasible =
-            s.ise1 < tol && (!state_al || s.ise2 < tol) && (ineq_al.is_none() || s.ise3 < tol);
+        let feasible = s.ise1 < tol
+            && (!state_al || (s.ise2 < tol && s.junction < tol))
+            && (ineq_al.is_none() || s.ise3 < tol);
         let predicted_gain = (merit0 - predicted).abs() / scale;
         // A small change from a short step is no sign of convergence: the line search may
         // just have cut the step.
@@ -983,7 +996,14 @@ where
                 &mut ws.g2,
                 &mut ws.h,
             )?;
-            rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+            if state_al {
+                junction::update(sys, &ws.nominal.traj, multipliers, rho, &mut ws.junction)?;
+            }
+            let violation = s.ise2 + s.junction;
+            if !state_al || violation > 0.25 * last_violation {
+                rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+            }
+            last_violation = violation;
             let hz = terms(base, multipliers, state_al.then_some(rho), ineq_al);
             rollout(
                 sys,
@@ -1063,6 +1083,22 @@ where
     let mut riccati_ms = 0.0;
     let mut stats = IntegrationStats::default();
     let mut lq_for: Option<bool> = ws.lq_hamiltonian;
+    match horizon
+        .lagrangian
+        .and_then(|al| al.state_rho.map(|r| (al, r)))
+    {
+        Some((al, r)) => {
+            junction::terms(
+                sys,
+                &ws.nominal.traj,
+                al.multipliers,
+                r,
+                &mut ws.junction,
+                Some(&mut ws.junction_lq),
+            )?;
+        }
+        None => ws.junction_lq.clear(),
+    }
     loop {
         if lq_for != Some(*hamiltonian) {
             let clock = Instant::now();

@@ -32,6 +32,35 @@ pub(crate) struct Multipliers {
     /// Scratch for an update.
     next_state: Vec<f64>,
     next_ineq: Vec<f64>,
+    /// The junction multipliers of the state-only equalities ([`junction`](super::junction)):
+    /// the time of each junction they were last updated at and, per junction,
+    /// `JUNCTION_BLOCKS · state_rows` values (see [`JunctionBlock`]).
+    junction_times: Vec<f64>,
+    junction: Vec<f64>,
+    next_junction_times: Vec<f64>,
+    next_junction: Vec<f64>,
+}
+
+/// The blocks of one junction's multipliers, `state_rows` values each.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum JunctionBlock {
+    /// `g₂` of the mode that ends there.
+    EndValue = 0,
+    /// `ġ₂` of the mode that ends there.
+    EndRate = 1,
+    /// `g₂` of the mode that starts there.
+    StartValue = 2,
+    /// `ġ₂` of the mode that starts there.
+    StartRate = 3,
+}
+
+/// Number of [`JunctionBlock`]s.
+pub(crate) const JUNCTION_BLOCKS: usize = 4;
+
+/// Whether two junction times are the same switch (the schedule's times, shifted by an MPC's
+/// re-planning only through floating-point arithmetic).
+fn same_time(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-9 * a.abs().max(1.0)
 }
 
 /// `ψ(h, λ)` of one inequality row and its derivative in `h` (see module docs).
@@ -60,6 +89,51 @@ impl Multipliers {
         self.times.clear();
         self.state.clear();
         self.ineq.clear();
+        self.junction_times.clear();
+        self.junction.clear();
+    }
+
+    /// The multipliers of the junction at `t` (`JUNCTION_BLOCKS · state_rows` values), if it
+    /// has any yet.
+    pub fn junction_at(&self, t: f64) -> Option<&[f64]> {
+        let w = JUNCTION_BLOCKS * self.state_rows;
+        self.junction_times
+            .iter()
+            .position(|&s| same_time(s, t))
+            .map(|j| &self.junction[j * w..(j + 1) * w])
+    }
+
+    /// Starts a new junction list: `begin_junctions`, then `push_junction` per junction, then
+    /// `finish_junctions` swaps it in.
+    pub fn begin_junctions(&mut self) {
+        self.next_junction_times.clear();
+        self.next_junction.clear();
+    }
+
+    /// Appends the junction at `t` with the previous multipliers there (zero if none) and
+    /// returns them for the method-of-multipliers step.
+    pub fn push_junction(&mut self, t: f64) -> &mut [f64] {
+        let w = JUNCTION_BLOCKS * self.state_rows;
+        let start = self.next_junction.len();
+        match self.junction_times.iter().position(|&s| same_time(s, t)) {
+            Some(j) => self
+                .next_junction
+                .extend_from_slice(&self.junction[j * w..(j + 1) * w]),
+            None => self.next_junction.resize(start + w, 0.0),
+        }
+        self.next_junction_times.push(t);
+        &mut self.next_junction[start..start + w]
+    }
+
+    /// Makes the list built since [`begin_junctions`](Self::begin_junctions) the current one.
+    pub fn finish_junctions(&mut self) {
+        std::mem::swap(&mut self.junction_times, &mut self.next_junction_times);
+        std::mem::swap(&mut self.junction, &mut self.next_junction);
+    }
+
+    /// Rows per multiplier block.
+    pub fn state_rows(&self) -> usize {
+        self.state_rows
     }
 
     fn interpolate(

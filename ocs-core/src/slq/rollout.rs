@@ -1,6 +1,7 @@
 //! The forward pass: integrating the system under a control law, interval by interval, with
 //! the inequality projection of the paper and the cost and constraint quadratures.
 
+use super::junction::{self, JunctionScratch};
 use super::multipliers::{phr, Multipliers};
 use super::{InequalityMethod, SlqSettings, SolverError};
 use crate::integrate::{
@@ -129,6 +130,9 @@ pub(crate) struct RolloutSummary {
     pub ise2: f64,
     /// ISE of the inequality violation (augmented-Lagrangian inequalities only).
     pub ise3: f64,
+    /// `Σ‖c‖²` of the state-only equalities' junction conditions (augmented-Lagrangian
+    /// state-only equalities only; see [`junction`]).
+    pub junction: f64,
     /// Integration counts.
     pub stats: IntegrationStats,
     /// Wall time [s].
@@ -173,6 +177,8 @@ pub(crate) struct Rollout<const NX: usize, const NU: usize> {
     buffers: ProjectionBuffers,
     /// Multiplier values at one time.
     scratch: Vec<f64>,
+    /// Junction evaluations (boxed: a few state-sized matrices).
+    junction: Box<JunctionScratch<NX, NU>>,
 }
 
 impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
@@ -189,6 +195,7 @@ impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
             merit_bound: f64::INFINITY,
             buffers: ProjectionBuffers::with_capacity::<NX, NU>(inequality_capacity),
             scratch: vec![0.0; inequality_capacity.max(NX)],
+            junction: Box::default(),
         }
     }
 }
@@ -238,6 +245,23 @@ pub(crate) struct Lagrangian<'a> {
 }
 
 impl Lagrangian<'_> {
+    /// The junction terms of the state-only equalities along `traj` and their `Σ‖c‖²` (zero
+    /// unless they use the augmented Lagrangian).
+    pub fn junctions<Sys, const NX: usize, const NU: usize>(
+        &self,
+        sys: &Sys,
+        traj: &Trajectory<NX, NU>,
+        scratch: &mut JunctionScratch<NX, NU>,
+    ) -> Result<(f64, f64), ModelError>
+    where
+        Sys: SwitchedSystem<NX, NU>,
+    {
+        match self.state_rho {
+            Some(rho) => junction::terms(sys, traj, self.multipliers, rho, scratch, None),
+            None => Ok((0.0, 0.0)),
+        }
+    }
+
     /// The running merit terms `νᵀg₂ + Σ ψ(hᵢ, λᵢ)` (the `½ρ‖g₂‖²` part is the merit's
     /// penalty on the ISE) and the squared inequality violation `Σ min(0, hᵢ)²` at one
     /// point; `g2` holds the `n2` state-equality values.
@@ -335,6 +359,7 @@ where
         projection_passes,
         scratch,
         merit_bound,
+        junction,
     } = ro;
     projected.clear();
     segment_starts.clear();
@@ -437,12 +462,17 @@ where
     if let Some(v) = horizon.final_value {
         terminal += v.value(&y.x);
     }
+    let (junction_terms, junction_violation) = match &horizon.lagrangian {
+        Some(al) => al.junctions(sys, traj, junction)?,
+        None => (0.0, 0.0),
+    };
     *summary = RolloutSummary {
         cost: y.cost + terminal,
-        barrier: y.barrier,
+        barrier: y.barrier + junction_terms,
         ise1: y.ise1,
         ise2: y.ise2,
         ise3: y.ise3,
+        junction: junction_violation,
         stats: summary.stats,
         seconds: start.elapsed().as_secs_f64(),
     };
@@ -472,6 +502,7 @@ where
         summary,
         buffers,
         scratch,
+        junction,
         ..
     } = ro;
     traj.clear();
@@ -543,11 +574,16 @@ where
     if let Some(v) = horizon.final_value {
         terminal += v.value(x0);
     }
+    let (junction_terms, junction_violation) = match &horizon.lagrangian {
+        Some(al) => al.junctions(sys, traj, junction)?,
+        None => (0.0, 0.0),
+    };
     *summary = RolloutSummary {
         cost: running + terminal,
-        barrier: 0.0,
+        barrier: junction_terms,
         ise1,
         ise2,
+        junction: junction_violation,
         ..Default::default()
     };
     Ok(())

@@ -93,13 +93,22 @@ pub enum StateConstraintMethod {
     #[default]
     Penalty,
     /// An augmented Lagrangian `νᵀg₂ + ½ρ‖g₂‖²` with a multiplier `ν(t)` on the time grid,
-    /// updated by `ν ← ν + ρ g₂(x̄)` (ρ then growing as with the penalty, up to
-    /// `state_penalty_max`) whenever an iteration finds the problem at the current
-    /// multipliers solved but the constraints violated. The solve converges only once `∫‖g₂‖²` meets `constraint_tolerance`. Where
-    /// the constraint's multiplier is a regular function of time this reaches the exact
-    /// optimum with a moderate ρ; a constraint of relative degree two entered at a switch
-    /// (a rail `y = c` for a point mass) has impulsive multipliers at the junctions, which
-    /// the update builds up only slowly (see `tests/augmented_lagrangian.rs`).
+    /// updated by `ν ← ν + ρ g₂(x̄)` whenever an iteration finds the problem at the current
+    /// multipliers solved but the constraints violated; ρ then grows (by
+    /// `state_penalty_growth`, up to `state_penalty_max`) only if the update did not cut the
+    /// violation to a quarter. The junction conditions are charged too, as point terms with
+    /// their own multipliers at every mode boundary inside the horizon and at `t_f`: `g₂ = 0`
+    /// and, for rows whose `ġ₂` does not depend on the input (relative degree two, e.g. a
+    /// position held by a force), `ġ₂ = 0`, of the mode that ends and of the mode that
+    /// starts there. Without them the optimum's impulsive multipliers at the junctions are
+    /// out of reach (a point mass would meet a rail with a velocity across it). The solve
+    /// converges only once `∫‖g₂‖²` and the junctions' `Σ‖c‖²` meet `constraint_tolerance`.
+    /// On a point mass held on a rail for one mode this reaches the exactly constrained
+    /// optimum to 2e-5 in cost and 2e-7 m in violation with ρ ≤ 1e5 on a 5 ms grid
+    /// (`tests/augmented_lagrangian.rs`); a coarse grid limits what the line search can
+    /// resolve (the policy is re-interpolated on every new nominal grid), so a tight
+    /// tolerance wants a finer `forward.max_step`. Relative degree three and more is not
+    /// detected: only `g₂` and `ġ₂` are charged at the junctions.
     AugmentedLagrangian,
 }
 

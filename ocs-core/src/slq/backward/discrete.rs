@@ -41,7 +41,7 @@
 //! each segment costs about six `NX³` products, about one and a half evaluations of the
 //! continuous right-hand side, where the adaptive Dormand–Prince pass takes six or more.
 
-use super::non_finite_value;
+use super::{non_finite_value, Charges};
 use crate::integrate::{IntegrationStats, OdeState};
 use crate::problem::{SwitchedSystem, TerminalQuadratic};
 use crate::slq::riccati::{ProjectedLq, RiccatiState};
@@ -334,7 +334,7 @@ pub(crate) fn discrete_step<const NX: usize>(
 /// adaptive [`backward_range`](super::backward_range); `accepted` counts the segments.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn backward_range<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
+    charges: &Charges<'_, Sys, NX>,
     traj: &Trajectory<NX, NU>,
     proj: &[ProjectedLq<NX, NU>],
     value: &mut [RiccatiState<NX>],
@@ -348,16 +348,10 @@ where
     Sys: SwitchedSystem<NX, NU>,
 {
     let mut stats = IntegrationStats::default();
-    let add_terminal = |v: &mut RiccatiState<NX>, k: usize, term: &mut TerminalQuadratic<NX>| {
-        sys.terminal_cost_quadratic(traj.modes[k], traj.times[k], &traj.states[k], term);
-        v.s_mat += (term.dxx + term.dxx.transpose()) * 0.5;
-        v.s += term.dx;
-        v.s0 += term.value;
-    };
     debug_assert_eq!(value.len(), hi - lo + 1);
     value[hi - lo].copy_from(end);
     if traj.mode_ends[hi] {
-        add_terminal(&mut value[hi - lo], hi, term);
+        charges.add(traj, hi, term, &mut value[hi - lo]);
     }
     let times = &traj.times;
     let DiscreteScratch {
@@ -378,7 +372,7 @@ where
         if h <= 1e-14 {
             // A repeated time: carry the value across, charge a mode's terminal cost.
             if traj.mode_ends[k - 1] {
-                add_terminal(y, k - 1, term);
+                charges.add(traj, k - 1, term, y);
             }
             have_hi = false;
         } else {

@@ -18,11 +18,43 @@ pub(crate) mod sequential;
 
 use super::{BackwardForm, SlqSettings, SolverError, Workspace};
 use crate::integrate::IntegrationStats;
-use crate::problem::SwitchedSystem;
+use crate::problem::{SwitchedSystem, TerminalQuadratic};
 use crate::slq::riccati::{ProjectedLq, RiccatiState};
 use crate::trajectory::{Trajectory, ValueFunction};
 use partitioned as fastslq;
 pub(crate) use sequential::backward_range;
+
+/// What the backward pass charges where a mode ends: the mode's terminal cost `Φᵢ` and, with
+/// augmented-Lagrangian state-only equalities, the expansion of the junction terms there
+/// ([`junction`](super::junction)), by junction time.
+pub(crate) struct Charges<'a, Sys, const NX: usize> {
+    pub sys: &'a Sys,
+    pub junctions: &'a [(f64, TerminalQuadratic<NX>)],
+}
+
+impl<Sys, const NX: usize> Charges<'_, Sys, NX> {
+    /// Adds the charges at grid point `k` (where a mode ends) to the value `v`; `term` is
+    /// scratch.
+    pub fn add<const NU: usize>(
+        &self,
+        traj: &Trajectory<NX, NU>,
+        k: usize,
+        term: &mut TerminalQuadratic<NX>,
+        v: &mut RiccatiState<NX>,
+    ) where
+        Sys: SwitchedSystem<NX, NU>,
+    {
+        let t = traj.times[k];
+        self.sys
+            .terminal_cost_quadratic(traj.modes[k], t, &traj.states[k], term);
+        let junction = self.junctions.iter().find(|(s, _)| *s == t).map(|(_, q)| q);
+        for q in std::iter::once(&*term).chain(junction) {
+            v.s_mat += (q.dxx + q.dxx.transpose()) * 0.5;
+            v.s += q.dx;
+            v.s0 += q.value;
+        }
+    }
+}
 
 /// [`SolverError::NonFiniteValueFunction`] at time `t` of the nominal `traj`, naming the mode
 /// and the size of the projected LQ data `proj` (indexed like `traj`) at the grid point there.
@@ -60,6 +92,10 @@ where
     Sys: SwitchedSystem<NX, NU>,
 {
     let traj = &ws.nominal.traj;
+    let charges = Charges {
+        sys,
+        junctions: &ws.junction_lq,
+    };
     let stats = if partitioned {
         let nominal = &ws.nominal;
         fastslq::boundary_values(
@@ -71,7 +107,7 @@ where
             |k| nominal.running_to_go(k, rho),
         );
         fastslq::run(
-            sys,
+            &charges,
             traj,
             &ws.proj[..n],
             &mut ws.partitions,
@@ -82,7 +118,7 @@ where
     } else {
         match settings.backward_form {
             BackwardForm::Adaptive => backward_range(
-                sys,
+                &charges,
                 traj,
                 &ws.proj[..n],
                 &mut ws.value[..n],
@@ -95,7 +131,7 @@ where
             )?,
             // The sequential pass borrows the first partition's scratch (there is always one).
             BackwardForm::Discrete => discrete::backward_range(
-                sys,
+                &charges,
                 traj,
                 &ws.proj[..n],
                 &mut ws.value[..n],

@@ -21,8 +21,8 @@
 //! sequential: integrating the dynamics is inherently so, and the line search already runs
 //! several rollouts at once.
 
-use super::backward_range;
 use super::discrete::{self, DiscreteScratch};
+use super::{backward_range, Charges};
 use crate::integrate::OdeState;
 use crate::integrate::{IntegrationStats, Integrator};
 use crate::problem::{ModeSchedule, SwitchedSystem, TerminalQuadratic};
@@ -221,7 +221,7 @@ pub(crate) fn boundary_mismatch<const NX: usize, const NU: usize>(
 /// Integrates every partition backward from its final value, in parallel. `value` holds the
 /// grid points `offset..` and exactly covers `parts`.
 pub(crate) fn run<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
+    charges: &Charges<'_, Sys, NX>,
     traj: &Trajectory<NX, NU>,
     proj: &[ProjectedLq<NX, NU>],
     parts: &mut [Partition<NX, NU>],
@@ -232,7 +232,7 @@ pub(crate) fn run<Sys, const NX: usize, const NU: usize>(
 where
     Sys: SwitchedSystem<NX, NU>,
 {
-    run_recursive(sys, traj, proj, parts, value, offset, form);
+    run_recursive(charges, traj, proj, parts, value, offset, form);
     let mut stats = IntegrationStats::default();
     for p in parts.iter_mut() {
         if let Some(e) = p.error.take() {
@@ -244,7 +244,7 @@ where
 }
 
 fn run_recursive<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
+    charges: &Charges<'_, Sys, NX>,
     traj: &Trajectory<NX, NU>,
     proj: &[ProjectedLq<NX, NU>],
     parts: &mut [Partition<NX, NU>],
@@ -267,11 +267,11 @@ fn run_recursive<Sys, const NX: usize, const NU: usize>(
             ..
         } = p;
         let result = match form {
-            BackwardForm::Adaptive => {
-                backward_range(sys, traj, proj, value, integ, interp, term, *lo, *hi, end)
-            }
+            BackwardForm::Adaptive => backward_range(
+                charges, traj, proj, value, integ, interp, term, *lo, *hi, end,
+            ),
             BackwardForm::Discrete => {
-                discrete::backward_range(sys, traj, proj, value, discrete, term, *lo, *hi, end)
+                discrete::backward_range(charges, traj, proj, value, discrete, term, *lo, *hi, end)
             }
         };
         match result {
@@ -289,8 +289,8 @@ fn run_recursive<Sys, const NX: usize, const NU: usize>(
     let (vl, vr) = value.split_at_mut(split);
     let (pl, pr) = parts.split_at_mut(mid);
     rayon::join(
-        || run_recursive(sys, traj, proj, pl, vl, offset, form),
-        || run_recursive(sys, traj, proj, pr, vr, offset + split, form),
+        || run_recursive(charges, traj, proj, pl, vl, offset, form),
+        || run_recursive(charges, traj, proj, pr, vr, offset + split, form),
     );
 }
 

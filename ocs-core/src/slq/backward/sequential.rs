@@ -2,7 +2,7 @@
 //! time to the start, integrated by the adaptive integrator of `SlqSettings::backward` across
 //! grid segments (the projected LQ data linear in time inside each segment).
 
-use super::non_finite_value;
+use super::{non_finite_value, Charges};
 use crate::integrate::{hermite, IntegrationStats, Integrator, IntegratorError, OdeState, Step};
 use crate::problem::{SwitchedSystem, TerminalQuadratic};
 use crate::slq::riccati::{riccati_rhs, ProjectedLq, RiccatiState};
@@ -14,7 +14,7 @@ use crate::trajectory::Trajectory;
 /// `lo + i`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn backward_range<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
+    charges: &Charges<'_, Sys, NX>,
     traj: &Trajectory<NX, NU>,
     proj: &[ProjectedLq<NX, NU>],
     value: &mut [RiccatiState<NX>],
@@ -30,16 +30,10 @@ where
 {
     integ.reset();
     let mut stats = IntegrationStats::default();
-    let add_terminal = |v: &mut RiccatiState<NX>, k: usize, term: &mut TerminalQuadratic<NX>| {
-        sys.terminal_cost_quadratic(traj.modes[k], traj.times[k], &traj.states[k], term);
-        v.s_mat += (term.dxx + term.dxx.transpose()) * 0.5;
-        v.s += term.dx;
-        v.s0 += term.value;
-    };
     debug_assert_eq!(value.len(), hi - lo + 1);
     value[hi - lo].copy_from(end);
     if traj.mode_ends[hi] {
-        add_terminal(&mut value[hi - lo], hi, term);
+        charges.add(traj, hi, term, &mut value[hi - lo]);
     }
     let times = &traj.times;
     let mut k = hi;
@@ -50,7 +44,7 @@ where
             let y = &mut head[k - 1 - lo];
             y.copy_from(&tail[0]);
             if traj.mode_ends[k - 1] {
-                add_terminal(y, k - 1, term);
+                charges.add(traj, k - 1, term, y);
             }
             if !y.is_finite() {
                 return Err(non_finite_value(traj, proj, times[k - 1]));
