@@ -340,4 +340,19 @@ impl<Sys> Problem<Sys> {
         self.final_time = final_time;
         Ok(())
     }
+
+    /// [`set_horizon`](Self::set_horizon) from a borrowed schedule, copied into the problem's
+    /// own storage (no allocation once it has held a schedule as long).
+    pub fn set_horizon_from(
+        &mut self,
+        schedule: &ModeSchedule,
+        final_time: f64,
+    ) -> Result<(), ProblemError> {
+        if !final_time.is_finite() {
+            return Err(ProblemError::NonFiniteFinalTime(final_time));
+        }
+        self.schedule.clone_from(schedule);
+        self.final_time = final_time;
+        Ok(())
+    }
 }

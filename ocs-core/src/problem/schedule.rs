@@ -86,7 +86,7 @@ pub enum ScheduleError {
 /// anywhere in it. At a switching time the *new* mode is active (right-continuous).
 ///
 /// Deserialises through [`ModeSchedule::new`], so a file cannot build a schedule `new` refuses.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "ModeScheduleFile", into = "ModeScheduleFile")]
 pub struct ModeSchedule {
     modes: Vec<Mode>,
@@ -117,10 +117,54 @@ impl From<ModeSchedule> for ModeScheduleFile {
     }
 }
 
+// By hand for `clone_from`: the MPC copies a schedule into its problem every call, reusing
+// the storage.
+impl Clone for ModeSchedule {
+    fn clone(&self) -> Self {
+        Self {
+            modes: self.modes.clone(),
+            event_times: self.event_times.clone(),
+        }
+    }
+
+    fn clone_from(&mut self, source: &Self) {
+        self.modes.clone_from(&source.modes);
+        self.event_times.clone_from(&source.event_times);
+    }
+}
+
 impl ModeSchedule {
     /// Validates and builds a schedule: one more mode than switching times, all times finite
     /// and strictly increasing.
     pub fn new(modes: Vec<Mode>, event_times: Vec<f64>) -> Result<Self, ScheduleError> {
+        Self::check(&modes, &event_times)?;
+        Ok(Self { modes, event_times })
+    }
+
+    /// Rebuilds the schedule in place, reusing its storage (no allocation once it has held a
+    /// schedule as long): `fill` pushes the modes and switching times into the emptied
+    /// vectors, which are then checked as [`new`](Self::new) checks them. On an error (of
+    /// `fill` or of the check) the schedule is left valid but meaningless: the first mode
+    /// pushed (or `Mode(0)`) for all time.
+    pub fn rebuild(
+        &mut self,
+        fill: impl FnOnce(&mut Vec<Mode>, &mut Vec<f64>) -> Result<(), ScheduleError>,
+    ) -> Result<(), ScheduleError> {
+        self.modes.clear();
+        self.event_times.clear();
+        let result = fill(&mut self.modes, &mut self.event_times)
+            .and_then(|()| Self::check(&self.modes, &self.event_times));
+        if result.is_err() {
+            self.modes.truncate(1);
+            if self.modes.is_empty() {
+                self.modes.push(Mode(0));
+            }
+            self.event_times.clear();
+        }
+        result
+    }
+
+    fn check(modes: &[Mode], event_times: &[f64]) -> Result<(), ScheduleError> {
         if modes.is_empty() {
             return Err(ScheduleError::NoModes);
         }
@@ -142,7 +186,7 @@ impl ModeSchedule {
                 });
             }
         }
-        Ok(Self { modes, event_times })
+        Ok(())
     }
 
     /// One mode, `Mode(0)`, active for all time.
@@ -225,6 +269,38 @@ impl Default for ModeSchedule {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rebuild_checks_as_new_does_and_always_leaves_a_valid_schedule() {
+        let mut s = ModeSchedule::new(vec![Mode(1), Mode(2), Mode(3)], vec![1.0, 2.0]).unwrap();
+        s.rebuild(|m, e| {
+            m.extend([Mode(4), Mode(5)]);
+            e.push(0.5);
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(
+            s,
+            ModeSchedule::new(vec![Mode(4), Mode(5)], vec![0.5]).unwrap()
+        );
+        let e = s.rebuild(|m, e| {
+            m.extend([Mode(6), Mode(7), Mode(8)]);
+            e.extend([1.0, 1.0]);
+            Ok(())
+        });
+        assert!(matches!(
+            e,
+            Err(ScheduleError::NotIncreasing { index: 1, .. })
+        ));
+        assert_eq!(s, ModeSchedule::constant(Mode(6)));
+        let e = s.rebuild(|_, _| Err(ScheduleError::NoModes));
+        assert_eq!(e, Err(ScheduleError::NoModes));
+        assert_eq!(s, ModeSchedule::single());
+        // `clone_from` copies.
+        let src = ModeSchedule::new(vec![Mode(1), Mode(2)], vec![3.0]).unwrap();
+        s.clone_from(&src);
+        assert_eq!(s, src);
+    }
 
     #[test]
     fn rejects_each_kind_of_bad_schedule() {

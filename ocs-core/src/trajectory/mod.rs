@@ -370,6 +370,40 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         self.projection = other.projection;
     }
 
+    /// Replaces the contents with the first `n` grid points of `other` (all of them if it
+    /// has fewer) and its projection, reusing storage.
+    pub fn assign_prefix(&mut self, other: &Self, n: usize) {
+        let n = n.min(other.len());
+        self.clear();
+        self.times.extend_from_slice(&other.times[..n]);
+        self.feedforward.extend_from_slice(&other.feedforward[..n]);
+        self.gains.extend_from_slice(&other.gains[..n]);
+        self.modes.extend_from_slice(&other.modes[..n]);
+        self.projection = other.projection;
+    }
+
+    /// Appends a grid point, checked as [`new`](Self::new) checks its points: `t` finite and
+    /// not before the last time, `feedforward` and `gain` finite. A refused point leaves the
+    /// policy as it was. With [`assign`](Self::assign) or
+    /// [`assign_prefix`](Self::assign_prefix) first, builds a policy in reused storage.
+    pub fn try_push(
+        &mut self,
+        t: f64,
+        feedforward: SVector<f64, NU>,
+        gain: SMatrix<f64, NU, NX>,
+        mode: Mode,
+    ) -> Result<(), PolicyError> {
+        let index = self.times.len();
+        if !t.is_finite() || self.times.last().is_some_and(|&last| t < last) {
+            return Err(PolicyError::BadTime { index, time: t });
+        }
+        if !(feedforward.iter().all(|v| v.is_finite()) && gain.iter().all(|v| v.is_finite())) {
+            return Err(PolicyError::NonFinite { index });
+        }
+        self.push(t, feedforward, gain, mode);
+        Ok(())
+    }
+
     /// Empties the grid, keeping the storage (for the solver's in-place updates).
     pub(crate) fn clear(&mut self) {
         self.times.clear();
@@ -682,6 +716,43 @@ impl<const NX: usize> ValueFunction<NX> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_policy_built_in_place_is_checked_as_new_checks_it() {
+        let k = SMatrix::<f64, 1, 2>::new(1.0, 2.0);
+        let u = SVector::<f64, 1>::new(3.0);
+        let full = Policy::new(
+            vec![0.0, 1.0, 1.0, 2.0],
+            vec![u; 4],
+            vec![k; 4],
+            vec![Mode(0), Mode(0), Mode(1), Mode(1)],
+        )
+        .unwrap()
+        .with_projection(InputProjection::Inequalities { max_passes: 2 })
+        .unwrap();
+        let mut p = Policy::default();
+        p.assign_prefix(&full, 3);
+        assert_eq!(p.times(), &[0.0, 1.0, 1.0]);
+        assert_eq!(p.projection(), full.projection());
+        p.try_push(2.0, u, k, Mode(1)).unwrap();
+        assert_eq!(p, full);
+        // Refused: a time going back, a non-finite time or entry; the policy is unchanged.
+        assert_eq!(
+            p.try_push(1.5, u, k, Mode(1)),
+            Err(PolicyError::BadTime {
+                index: 4,
+                time: 1.5
+            })
+        );
+        assert!(p.try_push(f64::NAN, u, k, Mode(1)).is_err());
+        assert_eq!(
+            p.try_push(3.0, SVector::<f64, 1>::new(f64::INFINITY), k, Mode(1)),
+            Err(PolicyError::NonFinite { index: 4 })
+        );
+        assert_eq!(p, full);
+        p.assign_prefix(&full, 10);
+        assert_eq!(p, full);
+    }
 
     #[test]
     fn locate_handles_repeated_times_and_clamping() {
