@@ -772,12 +772,35 @@ impl GaitSchedule {
     /// [`MAX_WINDOW_PHASES`](Self::MAX_WINDOW_PHASES) phases, and
     /// [`ScheduleError::Unresolvable`] where `f64` no longer separates phase boundaries.
     pub fn mode_schedule(&self, t0: f64, tf: f64) -> Result<ModeSchedule, ScheduleError> {
+        let mut schedule = ModeSchedule::single();
+        self.mode_schedule_into(t0, tf, &mut schedule)?;
+        Ok(schedule)
+    }
+
+    /// [`mode_schedule`](Self::mode_schedule) written into `out`, reusing its storage (the
+    /// MPC's horizon every call, without allocating). On an error `out` is left valid but
+    /// meaningless ([`ModeSchedule::rebuild`]).
+    pub fn mode_schedule_into(
+        &self,
+        t0: f64,
+        tf: f64,
+        out: &mut ModeSchedule,
+    ) -> Result<(), ScheduleError> {
         if !(t0.is_finite() && tf.is_finite()) {
             return Err(ScheduleError::NonFiniteWindow { t0, tf });
         }
+        out.rebuild(|modes, events| self.fill_mode_schedule(t0, tf, modes, events))
+    }
+
+    fn fill_mode_schedule(
+        &self,
+        t0: f64,
+        tf: f64,
+        modes: &mut Vec<Mode>,
+        events: &mut Vec<f64>,
+    ) -> Result<(), ScheduleError> {
         let mut c = self.locate_snapped(t0);
-        let mut modes = vec![self.contacts(c).mode()];
-        let mut events = Vec::new();
+        modes.push(self.contacts(c).mode());
         if tf > t0 {
             let end = tf - snap_tolerance(tf);
             let resolution = 2.0 * snap_tolerance(t0.abs().max(tf.abs()));
@@ -846,7 +869,7 @@ impl GaitSchedule {
                 }
             }
         }
-        ModeSchedule::new(modes, events)
+        Ok(())
     }
 
     /// Lift-off and touch-down times of the swing of `leg` going on at `t`, or `None` if the
@@ -1060,6 +1083,19 @@ mod tests {
         let m = s.mode_schedule(-1e6, 1e6 + 0.5).unwrap();
         assert_eq!(m.modes(), &[Mode(15), Mode(9), Mode(6)]);
         assert_eq!(m.event_times(), &[1e6, 1e6 + 0.4]);
+    }
+
+    #[test]
+    fn mode_schedule_into_reuses_storage_and_matches_mode_schedule() {
+        let s = mixed();
+        let mut out = ModeSchedule::single();
+        for (t0, tf) in [(-3.0, 2.0), (0.1, 0.35), (5.0, 5.0), (1e6, 1e6 + 0.6)] {
+            s.mode_schedule_into(t0, tf, &mut out).unwrap();
+            assert_eq!(out, s.mode_schedule(t0, tf).unwrap(), "[{t0}, {tf}]");
+        }
+        let e = s.mode_schedule_into(1e8, 1e8 + 1.0, &mut out).unwrap_err();
+        assert_eq!(Err(e), s.mode_schedule(1e8, 1e8 + 1.0));
+        assert!(out.modes().len() == 1 && out.event_times().is_empty());
     }
 
     #[test]

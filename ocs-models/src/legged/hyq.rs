@@ -549,6 +549,12 @@ impl Hyq {
         self.steps = plan.into();
     }
 
+    /// The planned steps, to change in place: the MPC swaps in each call's plan without
+    /// allocating. Shared with clones of the model until changed (copied on the first change).
+    pub fn step_plan_mut(&mut self) -> &mut StepPlan {
+        Arc::make_mut(&mut self.steps)
+    }
+
     /// The horizontal velocity target `Δ σ̇(t)` of swing `leg` at `t` (zero in stance or
     /// without tracking), world frame.
     pub fn swing_horizontal_velocity(&self, leg: Leg, t: f64) -> [f64; 2] {
