@@ -64,6 +64,13 @@
 //!   mode is far from optimal), so it either takes a small step (plan cost 66 instead of 16)
 //!   or falls back after a wasted partitioned pass (365 instead of 92 ms).
 //!
+//! **No allocation once warm** (`tests/mpc_no_allocation.rs`). A call rebuilds the horizon's
+//! and the tail's schedules, the warm start and the plan in storage kept from earlier calls
+//! ([`GaitedSystem::mode_schedule_into`], [`Policy::assign`], [`Policy::try_push`]). Plans are
+//! handed out as `Arc<Plan>` from a small pool: a plan is refilled only once no one else
+//! holds it (`Arc::get_mut`), so the last valid plan and any plan a controller or log still
+//! reads are never touched; a caller that keeps every plan gets a new one per call.
+//!
 //! [`TerminalSettings::tail_s`]: crate::TerminalSettings::tail_s
 
 use crate::settings::{MpcSettings, MpcSettingsError};
@@ -82,6 +89,17 @@ pub trait GaitedSystem<const NX: usize, const NU: usize>: SwitchedSystem<NX, NU>
     fn horizon_end(&self, t: f64, n: usize) -> f64;
     /// The modes and switching times on `[t0, tf]`.
     fn mode_schedule(&self, t0: f64, tf: f64) -> Result<ModeSchedule, ScheduleError>;
+    /// [`mode_schedule`](Self::mode_schedule) written into `out`; implement it to reuse
+    /// `out`'s storage (the MPC calls it every call; the default allocates a new schedule).
+    fn mode_schedule_into(
+        &self,
+        t0: f64,
+        tf: f64,
+        out: &mut ModeSchedule,
+    ) -> Result<(), ScheduleError> {
+        *out = self.mode_schedule(t0, tf)?;
+        Ok(())
+    }
     /// The input to hold in `mode` where no policy says otherwise (an operating point, e.g.
     /// gravity-compensating contact forces).
     fn operating_input(&self, t: f64, mode: Mode) -> SVector<f64, NU>;
@@ -114,6 +132,14 @@ impl GaitedSystem<24, 24> for ocs_models::legged::Hyq {
     }
     fn mode_schedule(&self, t0: f64, tf: f64) -> Result<ModeSchedule, ScheduleError> {
         self.gait_schedule().mode_schedule(t0, tf)
+    }
+    fn mode_schedule_into(
+        &self,
+        t0: f64,
+        tf: f64,
+        out: &mut ModeSchedule,
+    ) -> Result<(), ScheduleError> {
+        self.gait_schedule().mode_schedule_into(t0, tf, out)
     }
     fn operating_input(&self, _t: f64, mode: Mode) -> SVector<f64, 24> {
         self.gravity_compensating_input(mode)
@@ -228,7 +254,8 @@ impl std::fmt::Display for LqrFailure {
 }
 
 /// One MPC call's result: the policy for the controller and what the solver planned.
-/// A plain `Send + Sync` value, shared as `Arc<Plan>`.
+/// A plain `Send + Sync` value, shared as `Arc<Plan>` (the MPC reuses one once every other
+/// holder has dropped it).
 #[derive(Clone, Debug, Default)]
 pub struct Plan<const NX: usize, const NU: usize> {
     /// Call number (from 0).
@@ -336,6 +363,16 @@ pub struct Mpc<Sys, const NX: usize, const NU: usize> {
     warm_settings: bool,
     problem: Problem<Sys>,
     last: Option<Arc<Plan<NX, NU>>>,
+    /// Plans handed out, each refilled by a later call once nobody else holds it
+    /// (`Arc::get_mut`): a warm call allocates no plan.
+    pool: Vec<Arc<Plan<NX, NU>>>,
+    /// The pool slot replaced next when every pooled plan is held elsewhere.
+    evict: usize,
+    /// The horizon's schedule and the LQR tail's, refilled in place every call.
+    schedule: ModeSchedule,
+    tail_schedule: ModeSchedule,
+    /// The previous plan's solved part, and the warm start extended from it.
+    solved: Policy<NX, NU>,
     warm: Policy<NX, NU>,
     calls: u64,
     care: Option<ocs_core::CareSolver<NX, NU>>,
@@ -385,6 +422,11 @@ where
             warm_settings: false,
             problem,
             last: None,
+            pool: Vec::with_capacity(PLAN_POOL),
+            evict: 0,
+            schedule: ModeSchedule::single(),
+            tail_schedule: ModeSchedule::single(),
+            solved: Policy::default(),
             warm: Policy::default(),
             care: None,
             terminal_for: None,
@@ -468,8 +510,15 @@ where
         // linearised at the same x_f with its own operating input. A mode without one ends
         // the tail there.
         let end = tf + self.settings.terminal.tail_s;
-        let schedule = self.problem.system.mode_schedule(tf, end).ok()?;
-        for (_, m, a, _) in schedule.intervals(tf, end) {
+        self.problem
+            .system
+            .mode_schedule_into(tf, end, &mut self.tail_schedule)
+            .ok()?;
+        // By index: `care_at` borrows the MPC mutably (a handful of modes).
+        for k in 0.. {
+            let Some((_, m, a, _)) = self.tail_schedule.intervals(tf, end).nth(k) else {
+                break;
+            };
             if self.laws.iter().any(|l| l.mode == m) {
                 continue;
             }
@@ -559,12 +608,11 @@ where
         }
         let clock = Instant::now();
         let tf = self.horizon_end(t);
-        let schedule = self
-            .problem
+        self.problem
             .system
-            .mode_schedule(t, tf)
+            .mode_schedule_into(t, tf, &mut self.schedule)
             .map_err(|source| MpcError::Horizon { t, source })?;
-        self.problem.set_horizon(schedule, tf)?;
+        self.problem.set_horizon_from(&self.schedule, tf)?;
         // The first call (or the first after `reset`) iterates more, from the operating point;
         // the settings change in place, without rebuilding the solver or its pool.
         let warm = self.last.is_some();
@@ -595,14 +643,13 @@ where
             self.settings.terminal.lqr && self.terminal_for.is_some_and(|(_, set)| set);
         let sys = &self.problem.system;
         let result = match &self.last {
-            Some(prev) => match warm_start_policy(prev, &self.problem) {
-                Some(p) => {
-                    self.warm = p;
-                    self.solver
-                        .solve_from(&self.problem, t, x0, Start::Policy(&self.warm))
+            Some(prev) => {
+                if !warm_start_policy(prev, &self.problem, &mut self.solved, &mut self.warm) {
+                    return Err(MpcError::NonFinitePlan { t });
                 }
-                None => return Err(MpcError::NonFinitePlan { t }),
-            },
+                self.solver
+                    .solve_from(&self.problem, t, x0, Start::Policy(&self.warm))
+            }
             None => {
                 let op = |t: f64, mode: Mode| sys.operating_input(t, mode);
                 self.solver
@@ -611,31 +658,40 @@ where
         };
         let sol = result.map_err(|source| MpcError::Solver { t, source })?;
         let last_it = sol.iterations.last().copied().unwrap_or_default();
-        let (policy, policy_end) = if lqr_terminal {
+        // The plan is written into a pooled one nobody else holds; `last` is never that one
+        // (the pool and `last` both hold it), so a failure below leaves the last plan intact.
+        let slot = free_plan(&mut self.pool, &mut self.evict);
+        let plan = Arc::get_mut(&mut self.pool[slot])
+            .unwrap_or_else(|| unreachable!("free_plan returns a plan held only by the pool"));
+        plan.policy.assign(&sol.policy);
+        plan.policy_end = if lqr_terminal {
             let end = tf + self.settings.terminal.tail_s;
-            with_lqr_tail(&sol.policy, &self.laws, &self.problem.system, tf, end)
-                .ok_or(MpcError::NonFinitePlan { t })?
+            append_lqr_tail(
+                &mut plan.policy,
+                &self.laws,
+                &self.problem.system,
+                tf,
+                end,
+                &mut self.tail_schedule,
+            )
+            .ok_or(MpcError::NonFinitePlan { t })?
         } else {
-            (sol.policy.clone(), tf)
+            tf
         };
-        let plan = Plan {
-            call,
-            t0: t,
-            tf,
-            policy,
-            policy_end,
-            trajectory: sol.trajectory.clone(),
-            status: sol.status,
-            cost: sol.cost,
-            ise_state_input: sol.ise_state_input,
-            iterations: sol.iterations.len(),
-            alpha: last_it.alpha,
-            partitioned: last_it.partitioned,
-            fallbacks: last_it.fallbacks,
-            solve_ms: clock.elapsed().as_secs_f64() * 1e3,
-            lqr_terminal,
-            phase_ms: PhaseMs::of(&sol.iterations),
-        };
+        plan.trajectory.assign(&sol.trajectory);
+        plan.call = call;
+        plan.t0 = t;
+        plan.tf = tf;
+        plan.status = sol.status;
+        plan.cost = sol.cost;
+        plan.ise_state_input = sol.ise_state_input;
+        plan.iterations = sol.iterations.len();
+        plan.alpha = last_it.alpha;
+        plan.partitioned = last_it.partitioned;
+        plan.fallbacks = last_it.fallbacks;
+        plan.lqr_terminal = lqr_terminal;
+        plan.phase_ms = PhaseMs::of(&sol.iterations);
+        plan.solve_ms = clock.elapsed().as_secs_f64() * 1e3;
         if !plan.is_finite() {
             return Err(MpcError::NonFinitePlan { t });
         }
@@ -648,10 +704,35 @@ where
                 });
             }
         }
-        let plan = Arc::new(plan);
+        let plan = Arc::clone(&self.pool[slot]);
         self.last = Some(Arc::clone(&plan));
         Ok(plan)
     }
+}
+
+/// Plans the MPC pools: enough for the closed loop's holders (the MPC's last plan, the
+/// buffer, the controller, a plan in flight) with room to spare.
+const PLAN_POOL: usize = 8;
+
+/// A pool slot whose plan nobody else holds, adding a plan while the pool is short. When every
+/// pooled plan is held elsewhere (a caller keeping every plan, e.g. a run's log), a slot is
+/// given a new plan and its old one is left to its holders.
+fn free_plan<const NX: usize, const NU: usize>(
+    pool: &mut Vec<Arc<Plan<NX, NU>>>,
+    evict: &mut usize,
+) -> usize {
+    if let Some(i) = pool.iter_mut().position(|p| Arc::get_mut(p).is_some()) {
+        return i;
+    }
+    let fresh = Arc::new(Plan::default());
+    if pool.len() < PLAN_POOL {
+        pool.push(fresh);
+        return pool.len() - 1;
+    }
+    let i = *evict % pool.len();
+    *evict = i + 1;
+    pool[i] = fresh;
+    i
 }
 
 /// `policy` followed by the LQR laws of the modes of `sys`'s schedule on
@@ -667,66 +748,82 @@ pub fn with_lqr_tail<Sys, const NX: usize, const NU: usize>(
 where
     Sys: GaitedSystem<NX, NU>,
 {
+    let mut p = policy.clone();
+    let reached = append_lqr_tail(&mut p, laws, sys, tf, end, &mut ModeSchedule::single())?;
+    Some((p, reached))
+}
+
+/// [`with_lqr_tail`] in place: appends the tail to `policy` (the tail's schedule built in
+/// `schedule`'s storage) and returns where the grid ends. On `None` `policy` holds part of
+/// the tail.
+fn append_lqr_tail<Sys, const NX: usize, const NU: usize>(
+    policy: &mut Policy<NX, NU>,
+    laws: &[LqrLaw<NX, NU>],
+    sys: &Sys,
+    tf: f64,
+    end: f64,
+    schedule: &mut ModeSchedule,
+) -> Option<f64>
+where
+    Sys: GaitedSystem<NX, NU>,
+{
     let last = policy.times().last().copied()?;
     if end <= last || laws.is_empty() {
-        return Some((policy.clone(), last));
+        return Some(last);
     }
-    let schedule = sys.mode_schedule(tf, end).ok()?;
-    let mut times = policy.times().to_vec();
-    let mut ff = policy.feedforward().to_vec();
-    let mut gains = policy.gains().to_vec();
-    let mut modes = policy.modes().to_vec();
+    sys.mode_schedule_into(tf, end, schedule).ok()?;
     let mut reached = last;
     for (_, mode, a, b) in schedule.intervals(last, end) {
         let Some(law) = laws.iter().find(|l| l.mode == mode) else {
             break;
         };
         for t in [a, b] {
-            times.push(t);
-            ff.push(law.feedforward);
-            gains.push(law.gain);
-            modes.push(mode);
+            policy.try_push(t, law.feedforward, law.gain, mode).ok()?;
         }
         reached = b;
     }
-    let p = Policy::new(times, ff, gains, modes)
-        .and_then(|p| p.with_projection(policy.projection()))
-        .ok()?;
-    Some((p, reached))
+    Some(reached)
 }
 
-/// The part of `policy` on `[.., tf]` (at a repeated time `tf`, its left point only).
-fn policy_until<const NX: usize, const NU: usize>(
-    policy: &Policy<NX, NU>,
-    tf: f64,
-) -> Option<Policy<NX, NU>> {
+/// How many of `policy`'s first grid points lie on `[.., tf]` (at a repeated time `tf`, its
+/// left point only), at least one.
+fn points_until<const NX: usize, const NU: usize>(policy: &Policy<NX, NU>, tf: f64) -> usize {
     let times = policy.times();
     let mut n = times.partition_point(|&t| t < tf);
     if n < times.len() && times[n] == tf {
         n += 1;
     }
-    let n = n.max(1);
-    Policy::new(
-        times[..n].to_vec(),
-        policy.feedforward()[..n].to_vec(),
-        policy.gains()[..n].to_vec(),
-        policy.modes()[..n].to_vec(),
-    )
-    .and_then(|p| p.with_projection(policy.projection()))
-    .ok()
+    n.max(1)
 }
 
-/// The warm start from the previous plan: its solved part (the LQR tail cut off at its `t_f`)
-/// extended by [`extend_policy`]'s periodic copy (the module docs say why not the tail).
+/// The part of `policy` on `[.., tf]` (at a repeated time `tf`, its left point only).
+#[cfg(test)]
+fn policy_until<const NX: usize, const NU: usize>(
+    policy: &Policy<NX, NU>,
+    tf: f64,
+) -> Option<Policy<NX, NU>> {
+    let mut p = Policy::default();
+    p.assign_prefix(policy, points_until(policy, tf));
+    (!p.is_empty()).then_some(p)
+}
+
+/// The warm start from the previous plan into `warm`: its solved part (the LQR tail cut off
+/// at its `t_f`, in `solved`) extended by [`extend_policy`]'s periodic copy (the module docs
+/// say why not the tail). Both reuse their storage. False only for an empty previous policy.
 fn warm_start_policy<Sys, const NX: usize, const NU: usize>(
     prev: &Plan<NX, NU>,
     problem: &Problem<Sys>,
-) -> Option<Policy<NX, NU>>
+    solved: &mut Policy<NX, NU>,
+    warm: &mut Policy<NX, NU>,
+) -> bool
 where
     Sys: GaitedSystem<NX, NU>,
 {
-    let solved = policy_until(&prev.policy, prev.tf)?;
-    extend_policy(&solved, &prev.trajectory, problem)
+    if prev.policy.is_empty() {
+        return false;
+    }
+    solved.assign_prefix(&prev.policy, points_until(&prev.policy, prev.tf));
+    extend_policy_into(solved, &prev.trajectory, problem, warm)
 }
 
 /// The warm-start policy for `problem`'s horizon: `prev` where it is defined, and past its end
@@ -747,16 +844,28 @@ pub fn extend_policy<Sys, const NX: usize, const NU: usize>(
 where
     Sys: GaitedSystem<NX, NU>,
 {
+    let mut out = Policy::default();
+    extend_policy_into(prev, traj, problem, &mut out).then_some(out)
+}
+
+/// [`extend_policy`] written into `out`, reusing its storage; false where that gives `None`.
+fn extend_policy_into<Sys, const NX: usize, const NU: usize>(
+    prev: &Policy<NX, NU>,
+    traj: &Trajectory<NX, NU>,
+    problem: &Problem<Sys>,
+    out: &mut Policy<NX, NU>,
+) -> bool
+where
+    Sys: GaitedSystem<NX, NU>,
+{
     let tf = problem.final_time();
-    let end = prev.times().last().copied()?;
-    let begin = prev.times().first().copied()?;
+    let (Some(&begin), Some(&end)) = (prev.times().first(), prev.times().last()) else {
+        return false;
+    };
+    out.assign(prev);
     if end >= tf - 1e-12 {
-        return Some(prev.clone());
+        return true;
     }
-    let mut times = prev.times().to_vec();
-    let mut ff = prev.feedforward().to_vec();
-    let mut gains = prev.gains().to_vec();
-    let mut modes = prev.modes().to_vec();
     let sys = &problem.system;
     for (_, mode, a, b) in problem.schedule().intervals(end, tf) {
         let eps = 1e-9 * (1.0 + a.abs());
@@ -766,7 +875,7 @@ where
                 && prev.mode_at(a - p + eps, false) == mode
                 && prev.mode_at(b - p - eps, true) == mode
         });
-        match periodic {
+        let ok = match periodic {
             Some(p) => {
                 let shift = if traj.is_empty() {
                     SVector::zeros()
@@ -775,33 +884,29 @@ where
                 };
                 let mut push = |t: f64, left: bool| {
                     let k = prev.gain_at(t - p, left);
-                    times.push(t);
-                    ff.push(prev.feedforward_at(t - p, left) - k * shift);
-                    gains.push(k);
-                    modes.push(mode);
+                    out.try_push(t, prev.feedforward_at(t - p, left) - k * shift, k, mode)
+                        .is_ok()
                 };
-                push(a, false);
+                let mut ok = push(a, false);
                 for &t in prev.times() {
-                    if t > a - p + eps && t < b - p - eps {
-                        push(t + p, false);
+                    if ok && t > a - p + eps && t < b - p - eps {
+                        ok = push(t + p, false);
                     }
                 }
-                push(b, true);
+                ok && push(b, true)
             }
             None => {
                 let u = sys.operating_input(a, mode);
-                for t in [a, b] {
-                    times.push(t);
-                    ff.push(u);
-                    gains.push(SMatrix::zeros());
-                    modes.push(mode);
-                }
+                [a, b]
+                    .into_iter()
+                    .all(|t| out.try_push(t, u, SMatrix::zeros(), mode).is_ok())
             }
+        };
+        if !ok {
+            return false;
         }
     }
-    Policy::new(times, ff, gains, modes)
-        .and_then(|p| p.with_projection(prev.projection()))
-        .ok()
+    true
 }
 
 /// Lines 16–17 of Algorithm 2 on their own: the policy with the gains of `policy` and the
@@ -959,6 +1064,41 @@ mod tests {
         assert_eq!(e.kind(), "deadline_missed", "{e}");
         assert!(Arc::ptr_eq(mpc.last_plan().unwrap(), &plan));
         assert_eq!(mpc.calls(), 4);
+    }
+
+    #[test]
+    fn a_plan_is_refilled_only_once_nobody_else_holds_it() {
+        let hyq = Hyq::default();
+        let x0 = hyq.standing_state();
+        let mut mpc = Mpc::new(
+            hyq,
+            MpcSettings {
+                threads: 1,
+                initial_iterations: 1,
+                ..MpcSettings::default()
+            },
+        )
+        .unwrap();
+        let first = mpc.advance(0.0, &x0).unwrap();
+        let first_ptr = Arc::as_ptr(&first);
+        drop(first);
+        // The first plan is the MPC's last (the warm start reads it): not refilled.
+        let second = mpc.advance(0.02, &x0).unwrap();
+        assert_ne!(Arc::as_ptr(&second), first_ptr);
+        // Released by everyone now: refilled. The second, held here, is left alone.
+        let third = mpc.advance(0.04, &x0).unwrap();
+        assert_eq!(Arc::as_ptr(&third), first_ptr);
+        assert_eq!((second.call, third.call), (1, 2));
+        assert!(second.t0 == 0.02 && third.t0 == 0.04);
+        // A caller keeping every plan gets a new one each call, the pool bounded.
+        let mut kept = vec![second, third];
+        for k in 3..(3 + PLAN_POOL as u64 + 2) {
+            let p = mpc.advance(0.02 * k as f64, &x0).unwrap();
+            assert!(kept.iter().all(|q| !Arc::ptr_eq(q, &p)));
+            kept.push(p);
+        }
+        assert!(kept.iter().enumerate().all(|(i, p)| p.call == i as u64 + 1));
+        assert_eq!(mpc.pool.len(), PLAN_POOL);
     }
 
     #[test]

@@ -86,7 +86,13 @@ pub struct HyqMpc {
     stand: [Vector2<f64>; 4],
     lift_off: Option<[Vector2<f64>; 4]>,
     footholds: Vec<(usize, f64, [f64; 2])>,
+    /// The step plan being built, swapped with the model's each call (no allocation).
+    steps: StepPlan,
 }
+
+/// Footholds the log holds without growing: about 25 minutes of the trot (two swings per
+/// 0.4 s phase), so a warm call does not allocate for it.
+const FOOTHOLD_CAPACITY: usize = 8192;
 
 impl HyqMpc {
     /// An MPC for `hyq` whose gait schedule the horizon follows, with the goal state at
@@ -115,7 +121,8 @@ impl HyqMpc {
             cycle,
             stand,
             lift_off: None,
-            footholds: Vec::new(),
+            footholds: Vec::with_capacity(FOOTHOLD_CAPACITY),
+            steps: StepPlan::default(),
         })
     }
 
@@ -145,8 +152,15 @@ impl HyqMpc {
 
     /// The planned steps of every swing of every leg on `[t, tf]` (see the type docs).
     pub fn plan_steps(&mut self, t: f64, x: &SVector<f64, 24>, tf: f64) -> StepPlan {
+        let mut plan = StepPlan::default();
+        self.plan_steps_into(t, x, tf, &mut plan);
+        plan
+    }
+
+    /// [`plan_steps`](Self::plan_steps) written into `plan`, reusing its storage.
+    pub fn plan_steps_into(&mut self, t: f64, x: &SVector<f64, 24>, tf: f64, plan: &mut StepPlan) {
         let hyq = self.mpc.system();
-        let gait = hyq.gait_schedule().clone();
+        let gait = hyq.gait_schedule();
         let g = hyq.settings().gravity.max(1e-9);
         let feet = hyq.feet_positions(x);
         let now = [0, 1, 2, 3].map(|i| Vector2::new(feet[i][0], feet[i][1]));
@@ -156,7 +170,7 @@ impl HyqMpc {
         let contacts = gait.contacts_at(t);
         let phase = gait.phase_at(t);
         let next_phase_end = gait.phase_at(phase.end).end;
-        let mut plan = StepPlan::default();
+        plan.legs.iter_mut().for_each(Vec::clear);
         for leg in Leg::ALL {
             let i = leg.index();
             if contacts.in_contact(leg) {
@@ -213,7 +227,6 @@ impl HyqMpc {
             }
         }
         self.lift_off = Some(lift);
-        plan
     }
 
     /// The final commanded CoM position (x, y).
@@ -234,8 +247,10 @@ impl Planner<24, 24> for HyqMpc {
             && t.is_finite()
             && x.iter().all(|v| v.is_finite())
         {
-            let steps = self.plan_steps(t, x, tf);
-            self.mpc.system_mut().set_step_plan(steps);
+            let mut steps = std::mem::take(&mut self.steps);
+            self.plan_steps_into(t, x, tf, &mut steps);
+            std::mem::swap(self.mpc.system_mut().step_plan_mut(), &mut steps);
+            self.steps = steps;
         }
         self.mpc.advance(t, x)
     }
