@@ -935,6 +935,19 @@ mod tests {
     use super::*;
     use ocs_models::legged::Hyq;
 
+    /// The default HyQ under a one-thread MPC whose first call runs `initial_iterations`, and
+    /// its standing state.
+    fn hyq_mpc(initial_iterations: usize) -> (Mpc<Hyq, 24, 24>, SVector<f64, 24>) {
+        let hyq = Hyq::default();
+        let x0 = hyq.standing_state();
+        let settings = MpcSettings {
+            threads: 1,
+            initial_iterations,
+            ..MpcSettings::default()
+        };
+        (Mpc::new(hyq, settings).unwrap(), x0)
+    }
+
     #[test]
     fn the_horizon_ends_n_whole_modes_after_the_current_one() {
         // Trot from t = 0, 0.4 s phases, n = 2: t_f = t_{i+3}.
@@ -972,17 +985,8 @@ mod tests {
 
     #[test]
     fn past_t_f_the_plan_is_each_modes_lqr_law() {
-        let hyq = Hyq::default();
-        let x0 = hyq.standing_state();
-        let mut mpc = Mpc::new(
-            hyq.clone(),
-            MpcSettings {
-                threads: 1,
-                initial_iterations: 2,
-                ..MpcSettings::default()
-            },
-        )
-        .unwrap();
+        let (mut mpc, x0) = hyq_mpc(2);
+        let hyq = mpc.system().clone();
         let plan = mpc.advance(0.0, &x0).unwrap();
         assert!(plan.lqr_terminal);
         assert!((plan.tf - 1.2).abs() < 1e-9);
@@ -1027,17 +1031,7 @@ mod tests {
 
     #[test]
     fn a_missed_deadline_and_a_bad_measurement_leave_the_last_plan() {
-        let hyq = Hyq::default();
-        let x0 = hyq.standing_state();
-        let mut mpc = Mpc::new(
-            hyq,
-            MpcSettings {
-                threads: 1,
-                initial_iterations: 2,
-                ..MpcSettings::default()
-            },
-        )
-        .unwrap();
+        let (mut mpc, x0) = hyq_mpc(2);
         let plan = mpc.advance(0.0, &x0).unwrap();
         let mut bad = x0;
         bad[4] = f64::NAN;
@@ -1068,17 +1062,7 @@ mod tests {
 
     #[test]
     fn a_plan_is_refilled_only_once_nobody_else_holds_it() {
-        let hyq = Hyq::default();
-        let x0 = hyq.standing_state();
-        let mut mpc = Mpc::new(
-            hyq,
-            MpcSettings {
-                threads: 1,
-                initial_iterations: 1,
-                ..MpcSettings::default()
-            },
-        )
-        .unwrap();
+        let (mut mpc, x0) = hyq_mpc(1);
         let first = mpc.advance(0.0, &x0).unwrap();
         let first_ptr = Arc::as_ptr(&first);
         drop(first);
