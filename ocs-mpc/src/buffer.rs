@@ -3,7 +3,8 @@
 //! Publishing swaps an `Arc` into the slot; reading clones the `Arc` out. The lock is held
 //! only for that swap or clone (never during a solve, never while a plan is dropped), so the
 //! controller never waits for the solver. A version counter lets the controller skip the lock
-//! entirely while nothing new has arrived.
+//! entirely while nothing new has arrived. Neither side allocates: the MPC refills a plan once
+//! the buffer and the controller have let go of it ([`crate::mpc`]).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
