@@ -130,11 +130,11 @@ fn the_augmented_lagrangian_reaches_the_exactly_constrained_optimum() {
         gap * 100.0,
         rail_violation(&penalty)
     );
-    // A 5 ms grid: the line search cannot resolve merit changes below the policy's
-    // re-interpolation on each new nominal grid (O(h²) times the feedback gain, which the
-    // junction terms make large near the switches); on the default 10 ms grid the solve ends
-    // `Stalled` at 0.07 % in cost and 4e-4 off the rail. ρ starts at 10 and grows only when
-    // an update does not cut the violation to a quarter.
+    // A 5 ms grid: on the default 10 ms one the solve is still 1.0e-6 off the rail after 400
+    // iterations (4e-6 in cost): the line search cannot resolve merit changes below the
+    // policy's re-interpolation on each new nominal grid (O(h²) times the feedback gain,
+    // which the junction terms make large near the switches). ρ starts at 10 and grows only
+    // when an update does not cut the violation to a quarter.
     let al = solve(SlqSettings {
         state_constraints: StateConstraintMethod::AugmentedLagrangian,
         state_penalty: 10.0,
@@ -155,8 +155,9 @@ fn the_augmented_lagrangian_reaches_the_exactly_constrained_optimum() {
         al.iterations.len(),
         al.cost,
     );
-    // The targets: 0.1 % in cost, 1e-6 in violation (measured 1.8e-5 and 1.5e-7, the
-    // speed 8.8e-7 m/s; before the junction terms −5.8 % and 2e-4 off the rail).
+    // The targets: 0.1 % in cost, 1e-6 in violation (measured: converged in 51
+    // iterations, 3.6e-7 and 2.3e-7, the speed 9e-8 m/s; before the junction terms −5.8 % and
+    // 2e-4 off the rail).
     assert!(gap < -0.1, "the penalty stays {gap} off");
     assert!(al.status != Status::Stalled);
     assert!(rel.abs() < 1e-3, "{rel:e} from the exact optimum");

@@ -408,17 +408,44 @@ fn augmented_lagrangian_quadrotor() -> (Solution<2, 1>, f64, f64) {
 
 #[test]
 fn the_augmented_lagrangian_reaches_the_bounded_optimum_cost() {
-    // The issue's cost target, 0.1 % of an exactly constrained optimum (measured 6e-6).
+    // The issue's cost target, 0.1 % of an exactly constrained optimum (measured 1.4e-6).
     let (_, rel, _) = augmented_lagrangian_quadrotor();
     assert!(rel.abs() < 1e-3, "{rel:e} from the dense optimum");
 }
 
+/// The issue's violation target. Measured: converged in 27 iterations, 0 N at the grid points
+/// and an ISE of 0 (before the policy tracked its reference it stalled at 1.7e-3 N, with
+/// 0.4 N between grid points where the gain changes at the arc's start).
 #[test]
-#[ignore = "issue 8: augmented-Lagrangian inequalities stall short of feasibility (1.7e-3 N at \
-            the start of the saturated arc; 0.13 N after a rounding-level change of the \
-            projection), the target is 1e-6"]
 fn the_augmented_lagrangian_meets_the_bound_to_1e_6() {
     let (sol, _, violation) = augmented_lagrangian_quadrotor();
     assert_eq!(sol.status, Status::Converged);
     assert!(violation < 1e-6, "violation {violation} N");
+    // Between the grid points too: the policy replayed on a 50× finer grid.
+    let fine = SlqSettings {
+        inequality: InequalityMethod::AugmentedLagrangian { penalty: 100.0 },
+        forward: ocs::IntegratorSettings {
+            max_step: 2e-4,
+            ..Default::default()
+        },
+        ..SlqSettings::default()
+    };
+    let r = replay(
+        &quad_problem(),
+        &fine,
+        None,
+        0.0,
+        &SVector::zeros(),
+        &sol.policy,
+    )
+    .unwrap();
+    let umax = 2.0 * QUAD.mass * QUAD.gravity;
+    let between = r
+        .trajectory
+        .inputs
+        .iter()
+        .map(|u| (-u[0]).max(u[0] - umax))
+        .fold(0.0, f64::max);
+    println!("violation on the fine replay: {between:.2e} N");
+    assert!(between < 1e-6, "{between} N between the grid points");
 }

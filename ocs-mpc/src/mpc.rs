@@ -348,6 +348,11 @@ impl<const NX: usize, const NU: usize> Plan<NX, NU> {
                 .iter()
                 .all(|k| k.iter().all(|v| v.is_finite()))
             && self
+                .policy
+                .reference()
+                .iter()
+                .all(|x| x.iter().all(|v| v.is_finite()))
+            && self
                 .trajectory
                 .states
                 .iter()
@@ -830,8 +835,8 @@ where
 /// each further mode of the schedule
 /// - copied from one gait period `T` earlier when `prev` covers that interval in the same mode
 ///   (a periodic warm start: the trot's next LF-RH phase starts from the last one's policy),
-///   with the feedforward shifted so that the feedback acts around the state the plan
-///   `traj` had moved to ([`GaitedSystem::periodic_offset`]: `u = u_ff + K (x − Δ)`);
+///   with its reference moved to the state the plan `traj` had moved to
+///   ([`GaitedSystem::periodic_offset`]: `u = ū + K (x − x̄ − Δ)`);
 /// - otherwise the mode's operating input, held, without feedback.
 ///
 /// A repeated grid time at the old end makes the switch exact (the policy's right side holds
@@ -882,10 +887,11 @@ where
                 } else {
                     sys.periodic_offset(&traj.state_at(end), &traj.state_at(end - p))
                 };
+                // `u(t, x) = u_prev(t − p, x − Δ)`: the same reference, moved by Δ.
                 let mut push = |t: f64, left: bool| {
                     let k = prev.gain_at(t - p, left);
-                    out.try_push(t, prev.feedforward_at(t - p, left) - k * shift, k, mode)
-                        .is_ok()
+                    let (u, x) = prev.reference_at(t - p, left);
+                    out.try_push_around(t, u, x + shift, k, mode).is_ok()
                 };
                 let mut ok = push(a, false);
                 for &t in prev.times() {

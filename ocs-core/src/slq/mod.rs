@@ -297,8 +297,8 @@ pub struct Solution<const NX: usize, const NU: usize> {
     /// (After an operating-point start whose first line search found no step, the operating
     /// nominal itself, which is no rollout.)
     pub trajectory: Trajectory<NX, NU>,
-    /// The feedback policy `u = u_ff(t) + K(t) x` that produced `trajectory`, with the
-    /// inequality projection the rollouts applied ([`Policy::evaluate`] applies it; see
+    /// The feedback policy `u = ū(t) + K(t) (x − x̄(t))` around the last nominal that
+    /// produced `trajectory`, with the inequality projection the rollouts applied ([`Policy::evaluate`] applies it; see
     /// [`replay`]).
     pub policy: Policy<NX, NU>,
     /// The value function of the last LQ approximation.
@@ -1264,7 +1264,7 @@ fn controller_update<const NX: usize, const NU: usize>(ws: &mut Workspace<NX, NU
             if !released {
                 up.compute(&proj[k], &value[k]);
             }
-            up.set_feedforward(&traj.states[k], &traj.inputs[k]);
+            up.set_feedforward(&traj.inputs[k]);
         });
 }
 
@@ -1338,6 +1338,7 @@ where
         let reference = ws.nominal.summary.merit(rho, w_merit);
         let update = &ws.update[..n];
         let times = &ws.nominal.traj.times[..n];
+        let states = &ws.nominal.traj.states[..n];
         ws.candidates[..count]
             .par_iter_mut()
             .zip(ws.candidate_failed[..count].par_iter_mut())
@@ -1346,6 +1347,7 @@ where
                 let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
                 let control = Control::Step {
                     times,
+                    states,
                     update,
                     alpha,
                 };
@@ -1620,8 +1622,8 @@ fn add_barrier<const NX: usize, const NU: usize>(lq: &mut LqPoint<NX, NU>, mu: f
     }
 }
 
-/// The step's policy on the nominal grid: `u_ff = ū + αl + lₑ − L x̄`, `K = L` (exactly the
-/// law the step's rollout followed, see `Control::Step`).
+/// The step's policy on the nominal grid: `u = ū + αl + lₑ + L (x − x̄)` (exactly the law
+/// the step's rollout followed, see `Control::Step`).
 fn record_policy<const NX: usize, const NU: usize>(
     policy: &mut Policy<NX, NU>,
     traj: &Trajectory<NX, NU>,
@@ -1631,7 +1633,13 @@ fn record_policy<const NX: usize, const NU: usize>(
 ) {
     policy.clear();
     for (k, up) in update.iter().enumerate() {
-        policy.push(traj.times[k], up.ff + up.l * alpha, up.gain, traj.modes[k]);
+        policy.push_around(
+            traj.times[k],
+            up.ff + up.l * alpha,
+            traj.states[k],
+            up.gain,
+            traj.modes[k],
+        );
     }
     policy.set_projection(projection);
 }

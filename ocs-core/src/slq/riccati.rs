@@ -330,8 +330,8 @@ pub struct ControllerUpdate<const NX: usize, const NU: usize> {
     pub l: SVector<f64, NU>,
     /// `lₑ` (not scaled).
     pub le: SVector<f64, NU>,
-    /// The step's feedforward without `αl`: `u_ff = ū + lₑ − L x̄` (set by the solver once the
-    /// nominal is known, see [`ControllerUpdate::set_feedforward`]).
+    /// The step's input at the nominal state without `αl`: `ū + lₑ` (set by the solver once
+    /// the nominal is known, see [`ControllerUpdate::set_feedforward`]).
     pub ff: SVector<f64, NU>,
 }
 
@@ -357,11 +357,11 @@ impl<const NX: usize, const NU: usize> ControllerUpdate<NX, NU> {
         self.le = -(p.w * p.b.tr_mul(&v.se)) - p.e;
     }
 
-    /// `u_ff = ū + lₑ − L x̄` at the nominal point `(x̄, ū)`: the policy of the step is then
-    /// `u = u_ff + αl + L x`.
+    /// `ū + lₑ` at the nominal point `(x̄, ū)`: the policy of the step is then
+    /// `u = ū + lₑ + αl + L (x − x̄)`, each term linear in time between grid points.
     #[inline]
-    pub fn set_feedforward(&mut self, x: &SVector<f64, NX>, u: &SVector<f64, NU>) {
-        self.ff = u + self.le - self.gain * x;
+    pub fn set_feedforward(&mut self, u: &SVector<f64, NU>) {
+        self.ff = u + self.le;
     }
 }
 

@@ -84,12 +84,13 @@ pub(crate) enum Control<'a, const NX: usize, const NU: usize> {
     Zero,
     /// A stored policy.
     Policy(&'a Policy<NX, NU>),
-    /// The SLQ step `u = ū + αl + lₑ + L(x − x̄) = u_ff + αl + L x` on the nominal grid, with
-    /// `u_ff = ū + lₑ − L x̄` and `l`, `L` each interpolated linearly in time: exactly the law
-    /// of the [`Policy`] the solver records for the step, so that the policy replays the
-    /// rollout.
+    /// The SLQ step `u = ū + lₑ + αl + L(x − x̄)` on the nominal grid, with `ū + lₑ + αl`,
+    /// `x̄` and `L` each interpolated linearly in time: exactly the law of the [`Policy`] the
+    /// solver records for the step, so that the policy replays the rollout.
     Step {
         times: &'a [f64],
+        /// The nominal states `x̄` at the grid points.
+        states: &'a [SVector<f64, NX>],
         update: &'a [ControllerUpdate<NX, NU>],
         alpha: f64,
     },
@@ -103,15 +104,17 @@ impl<const NX: usize, const NU: usize> Control<'_, NX, NU> {
             Control::Policy(p) => p.input(t, x, left),
             Control::Step {
                 times,
+                states,
                 update,
                 alpha,
             } => {
                 let (i, w) = locate(times, t, left);
                 let j = (i + 1).min(times.len() - 1);
                 let (a, b) = (&update[i], &update[j]);
-                // The same arithmetic as `Policy::input` on the recorded `u_ff + αl`.
-                let uff = lerp(&(a.ff + a.l * *alpha), &(b.ff + b.l * *alpha), w);
-                uff + lerp(&a.gain, &b.gain, w) * x
+                // The same arithmetic as `Policy::input` on the recorded `ū + lₑ + αl`.
+                let u = lerp(&(a.ff + a.l * *alpha), &(b.ff + b.l * *alpha), w);
+                let xr = lerp(&states[i], &states[j], w);
+                u + lerp(&a.gain, &b.gain, w) * (x - xr)
             }
         }
     }

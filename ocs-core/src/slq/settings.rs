@@ -104,7 +104,7 @@ pub enum StateConstraintMethod {
     /// out of reach (a point mass would meet a rail with a velocity across it). The solve
     /// converges only once `∫‖g₂‖²` and the junctions' `Σ‖c‖²` meet `constraint_tolerance`.
     /// On a point mass held on a rail for one mode this reaches the exactly constrained
-    /// optimum to 2e-5 in cost and 2e-7 m in violation with ρ ≤ 1e5 on a 5 ms grid
+    /// optimum to 4e-7 in cost and 2e-7 m in violation on a 5 ms grid
     /// (`tests/augmented_lagrangian.rs`); a coarse grid limits what the line search can
     /// resolve (the policy is re-interpolated on every new nominal grid), so a tight
     /// tolerance wants a finer `forward.max_step`. Relative degree three and more is not

@@ -95,13 +95,16 @@ impl<const NX: usize, const NU: usize> Trajectory<NX, NU> {
         self.mode_ends.push(mode_end);
     }
 
-    /// Copies `other` into `self`, reusing storage.
+    /// Copies `other` into `self`, reusing storage, with at least `other`'s capacity: a copy
+    /// of a solver's buffer then grows only when the solver's own does (an MPC's pooled plans
+    /// would otherwise each reallocate at the first horizon longer than they had seen).
     pub fn assign(&mut self, other: &Self) {
-        self.times.clone_from(&other.times);
-        self.states.clone_from(&other.states);
-        self.inputs.clone_from(&other.inputs);
-        self.modes.clone_from(&other.modes);
-        self.mode_ends.clone_from(&other.mode_ends);
+        self.clear();
+        copy_into(&mut self.times, &other.times);
+        copy_into(&mut self.states, &other.states);
+        copy_into(&mut self.inputs, &other.inputs);
+        copy_into(&mut self.modes, &other.modes);
+        copy_into(&mut self.mode_ends, &other.mode_ends);
     }
 
     /// Linearly interpolated state at `t`.
@@ -158,6 +161,14 @@ pub enum PolicyError {
         /// Modes.
         modes: usize,
     },
+    /// The reference states are not one per grid time.
+    #[error("policy has {times} times but {states} reference states")]
+    ReferenceLength {
+        /// Times.
+        times: usize,
+        /// Reference states.
+        states: usize,
+    },
     /// The grid times are not finite or decrease.
     #[error("policy time {index} ({time:e}) is not finite or precedes the one before it")]
     BadTime {
@@ -184,6 +195,9 @@ struct PolicyData<const NX: usize, const NU: usize> {
     feedforward: Vec<SVector<f64, NU>>,
     gains: Vec<SMatrix<f64, NU, NX>>,
     modes: Vec<Mode>,
+    /// Reference states (absent: the origin, the plain affine law).
+    #[serde(default)]
+    reference: Vec<SVector<f64, NX>>,
     #[serde(default)]
     projection: InputProjection,
 }
@@ -191,7 +205,12 @@ struct PolicyData<const NX: usize, const NU: usize> {
 impl<const NX: usize, const NU: usize> TryFrom<PolicyData<NX, NU>> for Policy<NX, NU> {
     type Error = PolicyError;
     fn try_from(d: PolicyData<NX, NU>) -> Result<Self, PolicyError> {
-        Policy::new(d.times, d.feedforward, d.gains, d.modes)?.with_projection(d.projection)
+        let policy = if d.reference.is_empty() {
+            Policy::new(d.times, d.feedforward, d.gains, d.modes)?
+        } else {
+            Policy::with_reference(d.times, d.feedforward, d.reference, d.gains, d.modes)?
+        };
+        policy.with_projection(d.projection)
     }
 }
 
@@ -202,13 +221,26 @@ impl<const NX: usize, const NU: usize> From<Policy<NX, NU>> for PolicyData<NX, N
             feedforward: p.feedforward,
             gains: p.gains,
             modes: p.modes,
+            reference: p.reference,
             projection: p.projection,
         }
     }
 }
 
-/// An affine feedback policy `u(x, t) = u_ff(t) + K(t) x`, linear in time between grid points,
-/// with the active mode at each grid point and the [`InputProjection`] the solver applied.
+/// `dst = src` for an emptied `dst`, reserving `src`'s capacity (see [`Trajectory::assign`]).
+#[allow(clippy::ptr_arg)] // the capacity is the point
+fn copy_into<T: Copy>(dst: &mut Vec<T>, src: &Vec<T>) {
+    dst.reserve(src.capacity());
+    dst.extend_from_slice(src);
+}
+
+/// An affine feedback policy around a reference, `u(x, t) = ū(t) + K(t) (x − x̄(t))`, with
+/// `ū`, `x̄` and `K` each linear in time between grid points, the active mode at each grid
+/// point and the [`InputProjection`] the solver applied. [`Policy::new`] takes the reference
+/// at the origin (the plain affine law `u_ff(t) + K(t) x`); the solver's policies track its
+/// trajectory ([`Policy::with_reference`]), so that between grid points the input moves
+/// between the planned inputs instead of picking up `w(1 − w) ΔK Δx̄`, which a gain that
+/// changes fast (where an inequality becomes active) makes large.
 ///
 /// A plain `Send` value: the MPC hands one to the controller, which evaluates it at its own
 /// rate. [`Policy::input`] is the raw affine law; [`Policy::evaluate`] applies the projection
@@ -224,9 +256,12 @@ impl<const NX: usize, const NU: usize> From<Policy<NX, NU>> for PolicyData<NX, N
 )]
 pub struct Policy<const NX: usize, const NU: usize> {
     times: Vec<f64>,
+    /// `ū` at the grid points: the input at the reference state.
     feedforward: Vec<SVector<f64, NU>>,
     gains: Vec<SMatrix<f64, NU, NX>>,
     modes: Vec<Mode>,
+    /// `x̄` at the grid points.
+    reference: Vec<SVector<f64, NX>>,
     projection: InputProjection,
 }
 
@@ -265,12 +300,38 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
             }
         }
         Ok(Self {
+            reference: vec![SVector::zeros(); n],
             times,
             feedforward,
             gains,
             modes,
             projection: InputProjection::None,
         })
+    }
+
+    /// A policy `u = ū + K (x − x̄)` from its grid: [`new`](Self::new)'s checks, with the
+    /// inputs `ū` and the (finite) reference states `x̄` at the grid points, e.g. a planned
+    /// trajectory.
+    pub fn with_reference(
+        times: Vec<f64>,
+        inputs: Vec<SVector<f64, NU>>,
+        states: Vec<SVector<f64, NX>>,
+        gains: Vec<SMatrix<f64, NU, NX>>,
+        modes: Vec<Mode>,
+    ) -> Result<Self, PolicyError> {
+        let n = times.len();
+        if states.len() != n {
+            return Err(PolicyError::ReferenceLength {
+                times: n,
+                states: states.len(),
+            });
+        }
+        if let Some(index) = states.iter().position(|x| !x.iter().all(|v| v.is_finite())) {
+            return Err(PolicyError::NonFinite { index });
+        }
+        let mut p = Self::new(times, inputs, gains, modes)?;
+        p.reference = states;
+        Ok(p)
     }
 
     /// The same policy with `projection` applied by [`evaluate`](Self::evaluate).
@@ -295,12 +356,12 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         k: SMatrix<f64, NU, NX>,
         x: SVector<f64, NX>,
     ) -> Self {
-        let uff = u - k * x;
         Self {
             times: vec![t0, tf],
-            feedforward: vec![uff, uff],
+            feedforward: vec![u, u],
             gains: vec![k, k],
             modes: vec![Mode::default(); 2],
+            reference: vec![x, x],
             projection: InputProjection::None,
         }
     }
@@ -320,9 +381,16 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         &self.times
     }
 
-    /// Feedforward `u_ff` at the grid points.
+    /// The inputs `ū` at the reference states, at the grid points (for a policy from
+    /// [`new`](Self::new), whose reference is the origin, the feedforward `u_ff`).
     pub fn feedforward(&self) -> &[SVector<f64, NU>] {
         &self.feedforward
+    }
+
+    /// The reference states `x̄` at the grid points (zeros for a policy from
+    /// [`new`](Self::new)).
+    pub fn reference(&self) -> &[SVector<f64, NX>] {
+        &self.reference
     }
 
     /// Feedback gains `K` at the grid points.
@@ -361,12 +429,15 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         }
     }
 
-    /// Replaces the contents with `other`'s, reusing storage.
+    /// Replaces the contents with `other`'s, reusing storage, with at least `other`'s
+    /// capacity (as [`Trajectory::assign`]).
     pub fn assign(&mut self, other: &Self) {
-        self.times.clone_from(&other.times);
-        self.feedforward.clone_from(&other.feedforward);
-        self.gains.clone_from(&other.gains);
-        self.modes.clone_from(&other.modes);
+        self.clear();
+        copy_into(&mut self.times, &other.times);
+        copy_into(&mut self.feedforward, &other.feedforward);
+        copy_into(&mut self.gains, &other.gains);
+        copy_into(&mut self.modes, &other.modes);
+        copy_into(&mut self.reference, &other.reference);
         self.projection = other.projection;
     }
 
@@ -379,13 +450,15 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         self.feedforward.extend_from_slice(&other.feedforward[..n]);
         self.gains.extend_from_slice(&other.gains[..n]);
         self.modes.extend_from_slice(&other.modes[..n]);
+        self.reference.extend_from_slice(&other.reference[..n]);
         self.projection = other.projection;
     }
 
-    /// Appends a grid point, checked as [`new`](Self::new) checks its points: `t` finite and
-    /// not before the last time, `feedforward` and `gain` finite. A refused point leaves the
-    /// policy as it was. With [`assign`](Self::assign) or
-    /// [`assign_prefix`](Self::assign_prefix) first, builds a policy in reused storage.
+    /// Appends a grid point of the plain affine law `u_ff + K x` (reference at the origin),
+    /// checked as [`new`](Self::new) checks its points: `t` finite and not before the last
+    /// time, `feedforward` and `gain` finite. A refused point leaves the policy as it was.
+    /// With [`assign`](Self::assign) or [`assign_prefix`](Self::assign_prefix) first, builds
+    /// a policy in reused storage.
     pub fn try_push(
         &mut self,
         t: f64,
@@ -393,14 +466,29 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         gain: SMatrix<f64, NU, NX>,
         mode: Mode,
     ) -> Result<(), PolicyError> {
+        self.try_push_around(t, feedforward, SVector::zeros(), gain, mode)
+    }
+
+    /// Appends a grid point `u = ū + K (x − x̄)`, checked as [`try_push`](Self::try_push).
+    pub fn try_push_around(
+        &mut self,
+        t: f64,
+        input: SVector<f64, NU>,
+        state: SVector<f64, NX>,
+        gain: SMatrix<f64, NU, NX>,
+        mode: Mode,
+    ) -> Result<(), PolicyError> {
         let index = self.times.len();
         if !t.is_finite() || self.times.last().is_some_and(|&last| t < last) {
             return Err(PolicyError::BadTime { index, time: t });
         }
-        if !(feedforward.iter().all(|v| v.is_finite()) && gain.iter().all(|v| v.is_finite())) {
+        let finite = input.iter().all(|v| v.is_finite())
+            && state.iter().all(|v| v.is_finite())
+            && gain.iter().all(|v| v.is_finite());
+        if !finite {
             return Err(PolicyError::NonFinite { index });
         }
-        self.push(t, feedforward, gain, mode);
+        self.push_around(t, input, state, gain, mode);
         Ok(())
     }
 
@@ -410,9 +498,11 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         self.feedforward.clear();
         self.gains.clear();
         self.modes.clear();
+        self.reference.clear();
     }
 
-    /// Appends a grid point (solver-internal: the solver keeps the invariants).
+    /// Appends a grid point of the plain affine law (solver-internal: the solver keeps the
+    /// invariants).
     pub(crate) fn push(
         &mut self,
         t: f64,
@@ -420,8 +510,21 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         gain: SMatrix<f64, NU, NX>,
         mode: Mode,
     ) {
+        self.push_around(t, feedforward, SVector::zeros(), gain, mode);
+    }
+
+    /// Appends a grid point `u = ū + K (x − x̄)` (solver-internal, unchecked).
+    pub(crate) fn push_around(
+        &mut self,
+        t: f64,
+        input: SVector<f64, NU>,
+        state: SVector<f64, NX>,
+        gain: SMatrix<f64, NU, NX>,
+        mode: Mode,
+    ) {
         self.times.push(t);
-        self.feedforward.push(feedforward);
+        self.feedforward.push(input);
+        self.reference.push(state);
         self.gains.push(gain);
         self.modes.push(mode);
     }
@@ -430,20 +533,22 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         self.projection = projection;
     }
 
-    /// The raw affine law `u_ff(t) + K(t) x`, without the projection; at a repeated grid time
-    /// the right side, or the left limit with `left`. Outside the grid the nearest end is held.
+    /// The raw affine law `ū(t) + K(t) (x − x̄(t))`, without the projection; at a repeated
+    /// grid time the right side, or the left limit with `left`. Outside the grid the nearest
+    /// end is held.
     #[inline]
     pub fn input(&self, t: f64, x: &SVector<f64, NX>, left: bool) -> SVector<f64, NU> {
         if self.times.is_empty() {
             return SVector::zeros();
         }
         if self.times.len() < 2 {
-            return self.feedforward[0] + self.gains[0] * x;
+            return self.feedforward[0] + self.gains[0] * (x - self.reference[0]);
         }
         let (i, w) = locate(&self.times, t, left);
-        let uff = lerp(&self.feedforward[i], &self.feedforward[i + 1], w);
+        let u = lerp(&self.feedforward[i], &self.feedforward[i + 1], w);
+        let xr = lerp(&self.reference[i], &self.reference[i + 1], w);
         let k = lerp(&self.gains[i], &self.gains[i + 1], w);
-        uff + k * x
+        u + k * (x - xr)
     }
 
     /// The gain `K(t)` (right side at a repeated time, or the left limit with `left`).
@@ -458,17 +563,26 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         }
     }
 
-    /// The feedforward `u_ff(t)` (right side at a repeated time, or the left limit with
-    /// `left`).
-    pub fn feedforward_at(&self, t: f64, left: bool) -> SVector<f64, NU> {
+    /// The reference `(ū(t), x̄(t))` the law is written around, `u = ū + K (x − x̄)` (right
+    /// side at a repeated time, or the left limit with `left`).
+    pub fn reference_at(&self, t: f64, left: bool) -> (SVector<f64, NU>, SVector<f64, NX>) {
         match self.times.len() {
-            0 => SVector::zeros(),
-            1 => self.feedforward[0],
+            0 => (SVector::zeros(), SVector::zeros()),
+            1 => (self.feedforward[0], self.reference[0]),
             _ => {
                 let (i, w) = locate(&self.times, t, left);
-                lerp(&self.feedforward[i], &self.feedforward[i + 1], w)
+                (
+                    lerp(&self.feedforward[i], &self.feedforward[i + 1], w),
+                    lerp(&self.reference[i], &self.reference[i + 1], w),
+                )
             }
         }
+    }
+
+    /// The feedforward `u_ff(t) = ū(t) − K(t) x̄(t)` of the affine law `u = u_ff(t) + K(t) x`
+    /// (right side at a repeated time, or the left limit with `left`).
+    pub fn feedforward_at(&self, t: f64, left: bool) -> SVector<f64, NU> {
+        self.input(t, &SVector::zeros(), left)
     }
 
     /// `u(x, t)` as the solver applied it: the affine law, then the policy's
@@ -752,6 +866,77 @@ mod tests {
         assert_eq!(p, full);
         p.assign_prefix(&full, 10);
         assert_eq!(p, full);
+    }
+
+    #[test]
+    fn a_policy_around_its_reference_moves_between_the_planned_inputs() {
+        // A gain that jumps between two grid points (an inequality switching on) along a
+        // moving reference: halfway, on the reference, the input is halfway between the
+        // planned ones; the same knots as a plain affine law `u_ff + K x` would be off by
+        // w(1 − w) ΔK Δx̄.
+        let (u0, u1) = (SVector::<f64, 1>::new(1.0), SVector::<f64, 1>::new(2.0));
+        let (x0, x1) = (
+            SVector::<f64, 2>::new(0.0, 1.0),
+            SVector::<f64, 2>::new(0.1, 1.0),
+        );
+        let (k0, k1) = (
+            SMatrix::<f64, 1, 2>::zeros(),
+            SMatrix::<f64, 1, 2>::new(-400.0, 0.0),
+        );
+        let modes = vec![Mode(0); 2];
+        let p = Policy::with_reference(
+            vec![0.0, 0.01],
+            vec![u0, u1],
+            vec![x0, x1],
+            vec![k0, k1],
+            modes.clone(),
+        )
+        .unwrap();
+        let mid = (x0 + x1) * 0.5;
+        assert!((p.input(0.005, &mid, false)[0] - 1.5).abs() < 1e-12);
+        assert!((p.input(0.01, &x1, false) - u1).norm() < 1e-12);
+        // The affine law's pieces give the same input at every state.
+        let x = SVector::<f64, 2>::new(0.3, -0.2);
+        let affine = p.feedforward_at(0.004, false) + p.gain_at(0.004, false) * x;
+        assert!((affine - p.input(0.004, &x, false)).norm() < 1e-12);
+        let plain = Policy::new(
+            vec![0.0, 0.01],
+            vec![u0 - k0 * x0, u1 - k1 * x1],
+            vec![k0, k1],
+            modes.clone(),
+        )
+        .unwrap();
+        let cross = 0.25 * ((k1 - k0) * (x1 - x0))[0];
+        assert!((plain.input(0.005, &mid, false)[0] - (1.5 - cross)).abs() < 1e-9);
+        // Checked like the rest of the grid.
+        assert_eq!(
+            Policy::with_reference(
+                vec![0.0, 1.0],
+                vec![u0; 2],
+                vec![x0],
+                vec![k0; 2],
+                modes.clone()
+            ),
+            Err(PolicyError::ReferenceLength {
+                times: 2,
+                states: 1
+            })
+        );
+        let bad = SVector::<f64, 2>::new(f64::NAN, 0.0);
+        assert_eq!(
+            Policy::with_reference(
+                vec![0.0, 1.0],
+                vec![u0; 2],
+                vec![x0, bad],
+                vec![k0; 2],
+                modes
+            ),
+            Err(PolicyError::NonFinite { index: 1 })
+        );
+        // And round-trips through serde with its reference.
+        let text = toml::to_string(&p).unwrap();
+        let back: Policy<2, 1> = toml::from_str(&text).unwrap();
+        assert_eq!(back, p);
     }
 
     #[test]
