@@ -7,6 +7,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{DVector, SVector};
 use num_dual::DualSVec64;
+use ocs_core::slq::riccati::ProjectedLq;
 use ocs_core::{
     CostQuadratic, FlowLinear, InequalityLq, Mode, StateInputEqualityLq, SwitchedSystem,
 };
@@ -53,6 +54,19 @@ fn bench(c: &mut Criterion) {
     let mut lq_ref = reference.create_lq_point();
     g.bench_function("reference", |b| {
         b.iter(|| reference.lq_model(mode, t, black_box(&x), black_box(&u), &mut lq_ref))
+    });
+    g.finish();
+
+    // The solver's constraint projection of that point (`ProjectedLq::project`: HyQ's
+    // diagonal R takes the structured path), against the dense reference path.
+    let mut g = c.benchmark_group("hyq_projection");
+    hyq.lq_model(mode, t, &x, &u, &mut lq).unwrap();
+    let mut proj = ProjectedLq::default();
+    g.bench_function("structured", |b| {
+        b.iter(|| proj.project(black_box(&lq), 0.0).unwrap())
+    });
+    g.bench_function("dense", |b| {
+        b.iter(|| proj.project_dense(black_box(&lq), 0.0).unwrap())
     });
     g.finish();
 

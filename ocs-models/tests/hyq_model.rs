@@ -729,3 +729,39 @@ fn weights_and_settings_round_trip_through_toml() {
     assert!(HyqSettings::from_toml_str("friction_coefficient = -1.0\n").is_err());
     assert!(HyqSettings::from_toml_str("[weights.input]\nscale = 1.0\ncontact_force = [0.0, 1.0, 1.0]\njoint_velocity = [1.0, 1.0, 1.0]\n").is_err());
 }
+
+/// The solver's projection of HyQ's LQ points takes the structured path (diagonal `R`); it must
+/// give the dense path's numbers bitwise, in every mode, for the default and the walking model,
+/// also with inequality rows pinned as equalities as the solver does for projected inputs.
+#[test]
+fn the_structured_projection_equals_the_dense_one_on_hyq_points() {
+    use ocs_core::slq::riccati::ProjectedLq;
+    for (name, hyq) in [("default", Hyq::default()), ("walking", walking_model())] {
+        let mut lq = hyq.create_lq_point();
+        let (mut fast, mut dense) = (ProjectedLq::default(), ProjectedLq::default());
+        for (k, p) in random_points(&hyq, &all_modes(), 6, 10).iter().enumerate() {
+            hyq.lq_model(p.mode, p.t, &p.x, &p.u, &mut lq).unwrap();
+            for pin in [0, 1, 3] {
+                let mut l = lq.clone();
+                let eq = &mut l.state_input_eq;
+                for i in 0..pin.min(l.ineq.count) {
+                    if eq.count == 24 {
+                        break;
+                    }
+                    let row = eq.count;
+                    for j in 0..24 {
+                        eq.c[(row, j)] = l.ineq.dx[(i, j)];
+                        eq.d[(row, j)] = l.ineq.du[(i, j)];
+                    }
+                    eq.e[row] = l.ineq.value[i];
+                    eq.count += 1;
+                }
+                let (a, b) = (fast.project(&l, 2.0), dense.project_dense(&l, 2.0));
+                assert_eq!(a, b, "{name} point {k} ({:?}), {pin} pinned", p.mode);
+                if a.is_ok() {
+                    assert_eq!(fast, dense, "{name} point {k} ({:?}), {pin} pinned", p.mode);
+                }
+            }
+        }
+    }
+}

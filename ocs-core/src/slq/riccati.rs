@@ -30,6 +30,8 @@
 //! integrates only the predicted change `ṡ₀ = ½ mᵀWm − ½ ẽᵀRẽ + ẽᵀm`. The controller of lines 31–32 is `L = −WM − C̃`, `l = −W(𝐫 + Bᵀ𝐬)`,
 //! `lₑ = −WBᵀ𝐬ₑ − ẽ`, applied as `u = ū + αl + lₑ + L(x − x̄)`.
 
+mod structured;
+
 use crate::integrate::{scaled_error_slice, OdeState};
 use crate::problem::LqPoint;
 use nalgebra::{SMatrix, SVector};
@@ -134,7 +136,28 @@ const RANK_TOLERANCE: f64 = 1e-10;
 
 impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
     /// Projects the LQ model of one point (module docs); `rho` is the state-only penalty.
+    ///
+    /// A diagonal `R` (HyQ's, the cartpole's) takes a path that skips the exact zeros of the
+    /// data ([`structured`]), the same numbers as [`ProjectedLq::project_dense`] ~4× faster.
     pub fn project(&mut self, lq: &LqPoint<NX, NU>, rho: f64) -> Result<(), ProjectionFailure> {
+        let eq = &lq.state_input_eq;
+        if structured::is_diagonal(&lq.cost.duu)
+            && eq.count <= NU
+            && structured::rows_are_zero(&eq.d, eq.count)
+        {
+            structured::project_diagonal(self, lq, rho)
+        } else {
+            self.project_dense(lq, rho)
+        }
+    }
+
+    /// [`ProjectedLq::project`] for any `R`, with dense products: the reference the structured
+    /// path is tested against.
+    pub fn project_dense(
+        &mut self,
+        lq: &LqPoint<NX, NU>,
+        rho: f64,
+    ) -> Result<(), ProjectionFailure> {
         let cost = &lq.cost;
         let r_mat = (cost.duu + cost.duu.transpose()) * 0.5;
         let chol = r_mat.cholesky().ok_or(ProjectionFailure::InputCost)?;
@@ -483,6 +506,86 @@ pub(crate) mod tests {
         }
         identities_hold::<24, 24>(0, 7);
         identities_hold::<24, 24>(24 - 1, 8);
+    }
+
+    /// A random point with HyQ's structure: diagonal `R`, sparse `B`, `C`, `D` (about half the
+    /// entries exactly zero), `P = 0` unless `cross`.
+    fn random_structured_point<const NX: usize, const NU: usize>(
+        rng: &mut Rng,
+        nc: usize,
+        cross: bool,
+    ) -> LqPoint<NX, NU> {
+        let mut lq = random_point::<NX, NU>(rng, nc);
+        lq.cost.duu = SMatrix::from_diagonal(&lq.cost.duu.diagonal());
+        if !cross {
+            lq.cost.dxu.fill(0.0);
+        }
+        let mut sparsify = |m: &mut [f64]| {
+            for v in m.iter_mut() {
+                if rng.next() < 0.0 {
+                    *v = 0.0;
+                }
+            }
+        };
+        sparsify(lq.flow.b.as_mut_slice());
+        sparsify(lq.state_input_eq.c.as_mut_slice());
+        // Keep D's diagonal so the rows stay independent.
+        let mut d = lq.state_input_eq.d;
+        sparsify(d.as_mut_slice());
+        for i in 0..nc {
+            d[(i, i)] = lq.state_input_eq.d[(i, i)];
+        }
+        lq.state_input_eq.d = d;
+        lq
+    }
+
+    fn structured_matches_dense<const NX: usize, const NU: usize>(nc: usize, seed: u64) {
+        let mut rng = Rng(seed);
+        let mut lq = random_structured_point::<NX, NU>(&mut rng, nc, seed % 4 == 1);
+        if seed % 5 == 2 {
+            lq.state_eq.count = 1;
+            lq.state_eq.f = rng.mat(1.0);
+            lq.state_eq.h = rng.mat(1.0);
+        }
+        let (mut fast, mut dense) = (ProjectedLq::default(), ProjectedLq::default());
+        fast.project(&lq, 3.0).unwrap();
+        dense.project_dense(&lq, 3.0).unwrap();
+        // Bitwise: `==` on f64 (a zero's sign aside).
+        assert_eq!(fast, dense, "NX {NX}, NU {NU}, nc {nc}, seed {seed}");
+    }
+
+    #[test]
+    fn the_structured_projection_equals_the_dense_one_bitwise() {
+        for seed in 0..40 {
+            structured_matches_dense::<24, 24>([0, 1, 7, 14, 18, 23, 24][seed as usize % 7], seed);
+            structured_matches_dense::<6, 4>(seed as usize % 5, seed);
+            structured_matches_dense::<5, 3>(seed as usize % 4, seed);
+            structured_matches_dense::<4, 1>(seed as usize % 2, seed);
+            structured_matches_dense::<9, 10>(seed as usize % 11, seed);
+            structured_matches_dense::<12, 17>(seed as usize % 18, seed);
+        }
+    }
+
+    #[test]
+    fn the_structured_projection_fails_where_the_dense_one_does() {
+        let mut rng = Rng(5);
+        let mut lq = random_structured_point::<6, 4>(&mut rng, 2, false);
+        let mut p = ProjectedLq::default();
+        for bad in [0.0, -1.0, f64::NAN] {
+            let mut l = lq.clone();
+            l.cost.duu[(2, 2)] = bad;
+            assert_eq!(p.project(&l, 0.0), Err(ProjectionFailure::InputCost));
+            assert_eq!(p.project_dense(&l, 0.0), Err(ProjectionFailure::InputCost));
+        }
+        // Dependent rows.
+        for j in 0..4 {
+            lq.state_input_eq.d[(1, j)] = 2.0 * lq.state_input_eq.d[(0, j)];
+        }
+        assert_eq!(p.project(&lq, 0.0), Err(ProjectionFailure::Constraints));
+        assert_eq!(
+            p.project_dense(&lq, 0.0),
+            Err(ProjectionFailure::Constraints)
+        );
     }
 
     /// `riccati_rhs` against the paper's lines 11–26 computed densely from the unprojected data.
