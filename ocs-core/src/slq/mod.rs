@@ -37,7 +37,7 @@ use crate::trajectory::{FinalValue, InputProjection, Policy, Trajectory, ValueFu
 use backward::backward_pass;
 use backward::partitioned::{self as fastslq, Partition};
 use multipliers::{phr, Multipliers};
-use nalgebra::{DVector, SMatrix, SVector};
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 use rayon::prelude::*;
 use riccati::{ControllerUpdate, ProjectedLq, ProjectionFailure, RiccatiState};
 use rollout::{relaxed_barrier, rollout, Control, Horizon, Lagrangian, Rollout};
@@ -1509,13 +1509,16 @@ fn add_costate_curvature<Sys, const NX: usize, const NU: usize>(
 }
 
 fn lq_is_finite<const NX: usize, const NU: usize>(lq: &LqPoint<NX, NU>) -> bool {
-    let fin = |s: &[f64]| s.iter().all(|v| v.is_finite());
+    let fin = all_finite;
     let ineq = &lq.ineq;
-    let ineq_finite = (0..ineq.count).all(|i| {
-        ineq.value[i].is_finite()
-            && (0..NX).all(|j| ineq.dx[(i, j)].is_finite())
-            && (0..NU).all(|j| ineq.du[(i, j)].is_finite())
-    });
+    let n = ineq.count;
+    // The first `n` rows of each column-major Jacobian column.
+    let rows_finite = |m: &DMatrix<f64>| {
+        let s = m.as_slice();
+        (0..m.ncols()).all(|j| fin(&s[j * m.nrows()..j * m.nrows() + n]))
+    };
+    let ineq_finite =
+        fin(&ineq.value.as_slice()[..n]) && rows_finite(&ineq.dx) && rows_finite(&ineq.du);
     lq.cost.value.is_finite()
         && fin(lq.flow.a.as_slice())
         && fin(lq.flow.b.as_slice())
@@ -1530,6 +1533,23 @@ fn lq_is_finite<const NX: usize, const NU: usize>(lq: &LqPoint<NX, NU>) -> bool 
         && fin(lq.state_eq.f.as_slice())
         && fin(lq.state_eq.h.as_slice())
         && ineq_finite
+}
+
+/// Whether every entry is finite, branch-free so it vectorises (`v − v` is 0 for a finite `v`
+/// and NaN for ±∞ and NaN): a per-entry `is_finite` test cost ~3 µs of a HyQ point.
+fn all_finite(s: &[f64]) -> bool {
+    let mut acc = [0.0f64; 8];
+    let chunks = s.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v - v;
+        }
+    }
+    for (a, v) in acc.iter_mut().zip(tail) {
+        *a += v - v;
+    }
+    acc.iter().all(|&a| a == 0.0)
 }
 
 /// Adds the augmented-Lagrangian terms at one point: for the state-only equalities the
@@ -1616,5 +1636,45 @@ fn record_value<const NX: usize, const NU: usize>(
         v.gradient.push(r.s);
         v.constraint_gradient.push(r.se);
         v.constant.push(r.s0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn all_finite_finds_every_non_finite_entry() {
+        for len in [0, 1, 7, 8, 9, 24, 576] {
+            let mut v = vec![1.5e300; len];
+            assert!(all_finite(&v));
+            for i in 0..len {
+                for bad in [f64::INFINITY, f64::NEG_INFINITY, f64::NAN] {
+                    v[i] = bad;
+                    assert!(!all_finite(&v), "len {len}, entry {i}: {bad}");
+                }
+                v[i] = -0.0;
+            }
+            assert!(all_finite(&v));
+        }
+    }
+
+    #[test]
+    fn lq_is_finite_reads_only_the_active_inequality_rows() {
+        let mut lq = LqPoint::<3, 2>::new(4);
+        lq.ineq.count = 2;
+        assert!(lq_is_finite(&lq));
+        lq.ineq.dx[(3, 1)] = f64::NAN;
+        lq.ineq.du[(2, 0)] = f64::INFINITY;
+        lq.ineq.value[2] = f64::NAN;
+        assert!(lq_is_finite(&lq));
+        lq.ineq.du[(1, 1)] = f64::NAN;
+        assert!(!lq_is_finite(&lq));
+        lq.ineq.du[(1, 1)] = 0.0;
+        lq.ineq.value[1] = f64::INFINITY;
+        assert!(!lq_is_finite(&lq));
+        lq.ineq.value[1] = 0.0;
+        lq.flow.b[(2, 1)] = f64::NEG_INFINITY;
+        assert!(!lq_is_finite(&lq));
     }
 }
