@@ -61,17 +61,16 @@ pub(crate) fn mul_sparse_right<const R: usize, const K: usize, const C: usize>(
     }
 }
 
-/// `a b` as nalgebra sums it (k ascending), without the terms where `a[i, k] = 0`: for a
-/// sparse left factor. Works on the transposes so the inner loop runs over contiguous memory.
+/// `(a b)ᵀ` from `bt = bᵀ`, each entry summed as nalgebra's `a b` sums it (k ascending),
+/// without the terms where `a[i, k] = 0`: for a sparse left factor. Transposed so the inner
+/// loop runs over contiguous memory.
 #[inline]
-pub(crate) fn mul_sparse_left<const R: usize, const K: usize, const C: usize>(
+pub(crate) fn mul_sparse_left_t<const R: usize, const K: usize, const C: usize>(
     a: &SMatrix<f64, R, K>,
-    b: &SMatrix<f64, K, C>,
-    out: &mut SMatrix<f64, R, C>,
+    bt: &SMatrix<f64, C, K>,
+    ot: &mut SMatrix<f64, C, R>,
 ) {
-    let bt = b.transpose();
     let (a, bt) = (a.as_slice(), bt.as_slice());
-    let mut ot = SMatrix::<f64, C, R>::zeros();
     for (i, col) in ot.as_mut_slice().chunks_exact_mut(C).enumerate() {
         let mut first = true;
         for k in 0..K {
@@ -87,24 +86,25 @@ pub(crate) fn mul_sparse_left<const R: usize, const K: usize, const C: usize>(
                 col.iter_mut().zip(bk).for_each(|(y, x)| *y += v * x);
             }
         }
+        if first {
+            col.fill(0.0);
+        }
     }
-    *out = ot.transpose();
 }
 
-/// `aᵀ b` as nalgebra's `tr_mul` computes it for columns of `R ∉ {2, 3, 4}` rows (`dot`'s
-/// generic loop: eight accumulators over blocks of 8, combined pairwise, then the tail),
-/// without the terms where `a[k, i] = 0`, for all `j` at once.
+/// `aᵀ b` from `bt = bᵀ` as nalgebra's `tr_mul` computes it for columns of `R ∉ {2, 3, 4}`
+/// rows (`dot`'s generic loop: eight accumulators over blocks of 8, combined pairwise, then the
+/// tail), without the terms where `a[k, i] = 0`, for all `j` at once.
 #[inline]
-pub(crate) fn tr_mul_sparse<const R: usize, const C1: usize, const C2: usize>(
+pub(crate) fn tr_mul_sparse_t<const R: usize, const C1: usize, const C2: usize>(
     a: &SMatrix<f64, R, C1>,
-    b: &SMatrix<f64, R, C2>,
+    bt: &SMatrix<f64, C2, R>,
     out: &mut SMatrix<f64, C1, C2>,
 ) {
     debug_assert!(
         !(2..=4).contains(&R),
         "nalgebra special-cases dot of length 2–4"
     );
-    let bt = b.transpose();
     let (a, bt) = (a.as_slice(), bt.as_slice());
     let blocks = R / 8 * 8;
     for i in 0..C1 {
@@ -144,8 +144,11 @@ fn dot_padded(x: &[f64], y: &[f64], len: usize) -> f64 {
     let blocks = len / 8 * 8;
     let m = x.len();
     let mut acc = [0.0f64; 8];
-    for p in 0..m.min(blocks) {
-        acc[p % 8] += x[p] * y[p];
+    let bm = m.min(blocks);
+    for (xc, yc) in x[..bm].chunks(8).zip(y[..bm].chunks(8)) {
+        for ((a, xv), yv) in acc.iter_mut().zip(xc).zip(yc) {
+            *a += xv * yv;
+        }
     }
     let mut res = 0.0;
     res += acc[0] + acc[4];
@@ -271,16 +274,18 @@ pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
         mul_sparse_right(&d_dag, &d_rinv, nc, &mut dd);
         p.w = r_inv - dd;
         p.w = (p.w + p.w.transpose()) * 0.5;
-        let mut bc = SMatrix::<f64, NX, NX>::zeros();
-        mul_sparse_left(b, &p.c, &mut bc);
-        p.a = a - bc;
-        let mut rc = SMatrix::<f64, NU, NX>::zeros();
-        mul_sparse_left(&r_mat, &p.c, &mut rc);
+        // B C̃, R C̃ and C̃ᵀ(R C̃) from C̃ᵀ, each product's rows being contiguous there.
+        let ct = p.c.transpose();
+        let mut bct = SMatrix::<f64, NX, NX>::zeros();
+        mul_sparse_left_t(b, &ct, &mut bct);
+        p.a = a - bct.transpose();
+        let mut rct = SMatrix::<f64, NX, NU>::zeros();
+        mul_sparse_left_t(&r_mat, &ct, &mut rct);
         let mut crc = SMatrix::<f64, NX, NX>::zeros();
         if (2..=4).contains(&NU) {
-            crc = p.c.tr_mul(&rc);
+            crc = p.c.tr_mul(&rct.transpose());
         } else {
-            tr_mul_sparse(&p.c, &rc, &mut crc);
+            tr_mul_sparse_t(&p.c, &rct, &mut crc);
         }
         if pm.iter().all(|&v| v == 0.0) {
             // P C̃ = 0: the general path subtracts zeros.
