@@ -1535,7 +1535,7 @@ fn lq_is_finite<const NX: usize, const NU: usize>(lq: &LqPoint<NX, NU>) -> bool 
         && ineq_finite
 }
 
-/// Whether every entry is finite, branch-free so it vectorises (`v − v` is 0 for a finite `v`
+/// Whether every entry is finite, branch-free so it vectorises (`0·v` is ±0 for a finite `v`
 /// and NaN for ±∞ and NaN): a per-entry `is_finite` test cost ~3 µs of a HyQ point.
 fn all_finite(s: &[f64]) -> bool {
     let mut acc = [0.0f64; 8];
@@ -1543,11 +1543,11 @@ fn all_finite(s: &[f64]) -> bool {
     let tail = chunks.remainder();
     for c in chunks {
         for (a, v) in acc.iter_mut().zip(c) {
-            *a += v - v;
+            *a += v * 0.0;
         }
     }
     for (a, v) in acc.iter_mut().zip(tail) {
-        *a += v - v;
+        *a += v * 0.0;
     }
     acc.iter().all(|&a| a == 0.0)
 }
