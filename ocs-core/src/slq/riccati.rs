@@ -134,6 +134,17 @@ pub enum ProjectionFailure {
 /// Relative pivot threshold below which `DR⁻¹Dᵀ` counts as singular.
 const RANK_TOLERANCE: f64 = 1e-10;
 
+/// Whether the Cholesky factor `l` of `DR⁻¹Dᵀ` has a pivot among its first `nc` below the
+/// relative threshold (also catches NaN pivots).
+fn rank_deficient<const NU: usize>(l: &SMatrix<f64, NU, NU>, nc: usize) -> bool {
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for i in 0..nc {
+        lo = lo.min(l[(i, i)].abs());
+        hi = hi.max(l[(i, i)].abs());
+    }
+    lo.is_nan() || lo * lo <= RANK_TOLERANCE * hi * hi
+}
+
 impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
     /// Projects the LQ model of one point (module docs); `rho` is the state-only penalty.
     ///
@@ -165,20 +176,10 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
         let a = &lq.flow.a;
         let b = &lq.flow.b;
         let p = &cost.dxu;
-        self.b = *b;
-        self.pt = p.transpose();
-        self.r = cost.du;
-        self.bias.fill(0.0);
+        self.copy_unprojected(lq);
         let nc = lq.state_input_eq.count;
         if nc == 0 {
-            self.a = *a;
-            self.q = cost.dxx;
-            self.qv = cost.dx;
-            self.w = r_inv;
-            self.c.fill(0.0);
-            self.e.fill(0.0);
-            self.cre.fill(0.0);
-            self.ere = 0.0;
+            self.set_unconstrained(lq, &r_inv);
         } else {
             let eq = &lq.state_input_eq;
             // Rows ≥ nc of D are zero; pad DR⁻¹Dᵀ with identity there so one fixed-size
@@ -189,14 +190,7 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
                 drd[(i, i)] = 1.0;
             }
             let drd_chol = drd.cholesky().ok_or(ProjectionFailure::Constraints)?;
-            let l = drd_chol.l_dirty();
-            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-            for i in 0..nc {
-                lo = lo.min(l[(i, i)].abs());
-                hi = hi.max(l[(i, i)].abs());
-            }
-            // Also catches NaN pivots.
-            if lo.is_nan() || lo * lo <= RANK_TOLERANCE * hi * hi {
+            if rank_deficient(drd_chol.l_dirty(), nc) {
                 return Err(ProjectionFailure::Constraints);
             }
             let drd_inv = drd_chol.inverse();
@@ -209,18 +203,48 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
             let pc = p * self.c;
             let rc = r_mat * self.c;
             self.q = cost.dxx + self.c.tr_mul(&rc) - pc - pc.transpose();
-            self.qv = cost.dx - self.c.tr_mul(&cost.du);
-            let re = r_mat * self.e;
-            self.cre = self.c.tr_mul(&re);
-            self.ere = self.e.dot(&re);
+            self.set_constraint_terms(lq, &r_mat);
         }
+        self.finish(lq, rho);
+        Ok(())
+    }
+
+    /// What both projection paths copy unchanged: `B`, `Pᵀ`, `𝐫`, and a zero bias.
+    fn copy_unprojected(&mut self, lq: &LqPoint<NX, NU>) {
+        self.b = lq.flow.b;
+        self.pt = lq.cost.dxu.transpose();
+        self.r = lq.cost.du;
+        self.bias.fill(0.0);
+    }
+
+    /// The projection without state-input constraints: `W = R⁻¹`, no `C̃`, `ẽ`.
+    fn set_unconstrained(&mut self, lq: &LqPoint<NX, NU>, r_inv: &SMatrix<f64, NU, NU>) {
+        self.a = lq.flow.a;
+        self.q = lq.cost.dxx;
+        self.qv = lq.cost.dx;
+        self.w = *r_inv;
+        self.c.fill(0.0);
+        self.e.fill(0.0);
+        self.cre.fill(0.0);
+        self.ere = 0.0;
+    }
+
+    /// `q̃ = 𝐪 − C̃ᵀ𝐫`, `C̃ᵀRẽ` and `ẽᵀRẽ` from `C̃` and `ẽ`.
+    fn set_constraint_terms(&mut self, lq: &LqPoint<NX, NU>, r_mat: &SMatrix<f64, NU, NU>) {
+        self.qv = lq.cost.dx - self.c.tr_mul(&lq.cost.du);
+        let re = r_mat * self.e;
+        self.cre = self.c.tr_mul(&re);
+        self.ere = self.e.dot(&re);
+    }
+
+    /// The state-only penalty `ρFᵀF`, `ρFᵀh` and `Q̃` made exactly symmetric.
+    fn finish(&mut self, lq: &LqPoint<NX, NU>, rho: f64) {
         let st = &lq.state_eq;
         if st.count > 0 {
             self.q += st.f.tr_mul(&st.f) * rho;
             self.qv += st.f.tr_mul(&st.h) * rho;
         }
         self.q = (self.q + self.q.transpose()) * 0.5;
-        Ok(())
     }
 
     /// `self ← (1 − w) a + w b` for every field the Riccati right-hand side reads (`C̃` is only

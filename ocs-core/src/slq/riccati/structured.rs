@@ -12,7 +12,7 @@
 //! arithmetic for finite `x`, so the result is the same number (at most the sign of a zero
 //! entry differs, which no later operation of the solver can see).
 
-use super::{ProjectedLq, ProjectionFailure, RANK_TOLERANCE};
+use super::{rank_deficient, ProjectedLq, ProjectionFailure};
 use crate::problem::LqPoint;
 use nalgebra::{ComplexField, SMatrix};
 
@@ -31,6 +31,17 @@ pub(super) fn rows_are_zero<const R: usize, const C: usize>(
     (0..C).all(|j| s[j * R + from..(j + 1) * R].iter().all(|&v| v == 0.0))
 }
 
+/// One term of a column sum as nalgebra's `gemv` adds it: `col = x v` for the first term,
+/// `col += x v` after.
+#[inline(always)]
+fn add_term(col: &mut [f64], x: &[f64], v: f64, first: &mut bool) {
+    if std::mem::take(first) {
+        col.iter_mut().zip(x).for_each(|(y, x)| *y = x * v);
+    } else {
+        col.iter_mut().zip(x).for_each(|(y, x)| *y += x * v);
+    }
+}
+
 /// `a b` as nalgebra sums it, `out[:, j] = Σₖ a[:, k] b[k, j]` (k ascending), without the terms
 /// where `b[k, j] = 0` or `k ≥ k_end` (columns of `a` from `k_end` on must be zero).
 #[inline]
@@ -44,15 +55,8 @@ pub(crate) fn mul_sparse_right<const R: usize, const K: usize, const C: usize>(
     for (j, col) in out.as_mut_slice().chunks_exact_mut(R).enumerate() {
         let mut first = true;
         for (k, &v) in b[j * K..j * K + k_end].iter().enumerate() {
-            if v == 0.0 {
-                continue;
-            }
-            let ak = &a[k * R..(k + 1) * R];
-            if first {
-                col.iter_mut().zip(ak).for_each(|(y, x)| *y = x * v);
-                first = false;
-            } else {
-                col.iter_mut().zip(ak).for_each(|(y, x)| *y += x * v);
+            if v != 0.0 {
+                add_term(col, &a[k * R..(k + 1) * R], v, &mut first);
             }
         }
         if first {
@@ -75,15 +79,8 @@ pub(crate) fn mul_sparse_left_t<const R: usize, const K: usize, const C: usize>(
         let mut first = true;
         for k in 0..K {
             let v = a[k * R + i];
-            if v == 0.0 {
-                continue;
-            }
-            let bk = &bt[k * C..(k + 1) * C];
-            if first {
-                col.iter_mut().zip(bk).for_each(|(y, x)| *y = v * x);
-                first = false;
-            } else {
-                col.iter_mut().zip(bk).for_each(|(y, x)| *y += v * x);
+            if v != 0.0 {
+                add_term(col, &bt[k * C..(k + 1) * C], v, &mut first);
             }
         }
         if first {
@@ -234,20 +231,10 @@ pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
     let a = &lq.flow.a;
     let b = &lq.flow.b;
     let pm = &cost.dxu;
-    p.b = *b;
-    p.pt = pm.transpose();
-    p.r = cost.du;
-    p.bias.fill(0.0);
+    p.copy_unprojected(lq);
     let nc = lq.state_input_eq.count;
     if nc == 0 {
-        p.a = *a;
-        p.q = cost.dxx;
-        p.qv = cost.dx;
-        p.w = r_inv;
-        p.c.fill(0.0);
-        p.e.fill(0.0);
-        p.cre.fill(0.0);
-        p.ere = 0.0;
+        p.set_unconstrained(lq, &r_inv);
     } else {
         let eq = &lq.state_input_eq;
         let mut d_rinv = SMatrix::<f64, NU, NU>::zeros();
@@ -256,12 +243,7 @@ pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
         mul_sparse_right(&d_rinv, &eq.d.transpose(), NU, &mut drd);
         let mut l = drd;
         cholesky_leading(&mut l, nc).ok_or(ProjectionFailure::Constraints)?;
-        let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-        for i in 0..nc {
-            lo = lo.min(l[(i, i)].abs());
-            hi = hi.max(l[(i, i)].abs());
-        }
-        if lo.is_nan() || lo * lo <= RANK_TOLERANCE * hi * hi {
+        if rank_deficient(&l, nc) {
             return Err(ProjectionFailure::Constraints);
         }
         let drd_inv = inverse_leading(&l, nc);
@@ -294,16 +276,8 @@ pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
             let pc = pm * p.c;
             p.q = cost.dxx + crc - pc - pc.transpose();
         }
-        p.qv = cost.dx - p.c.tr_mul(&cost.du);
-        let re = r_mat * p.e;
-        p.cre = p.c.tr_mul(&re);
-        p.ere = p.e.dot(&re);
+        p.set_constraint_terms(lq, &r_mat);
     }
-    let st = &lq.state_eq;
-    if st.count > 0 {
-        p.q += st.f.tr_mul(&st.f) * rho;
-        p.qv += st.f.tr_mul(&st.h) * rho;
-    }
-    p.q = (p.q + p.q.transpose()) * 0.5;
+    p.finish(lq, rho);
     Ok(())
 }
