@@ -149,7 +149,8 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
     /// Projects the LQ model of one point (module docs); `rho` is the state-only penalty.
     ///
     /// A diagonal `R` (HyQ's, the cartpole's) takes a path that skips the exact zeros of the
-    /// data ([`structured`]), the same numbers as [`ProjectedLq::project_dense`] ~4× faster.
+    /// data (`riccati/structured.rs`): the same numbers as [`ProjectedLq::project_dense`],
+    /// ~3.5× faster on a HyQ point.
     pub fn project(&mut self, lq: &LqPoint<NX, NU>, rho: f64) -> Result<(), ProjectionFailure> {
         let eq = &lq.state_input_eq;
         if structured::is_diagonal(&lq.cost.duu)
