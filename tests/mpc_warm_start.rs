@@ -80,7 +80,10 @@ fn corrected_warm_start_is_first_order_exact() {
     let corrected = feedback_corrected(&plan.policy, &nominal).unwrap();
 
     // (a) Along the rollout the corrected policy gives the rollout's inputs, so it reproduces
-    // the rollout.
+    // the rollout, also at RK4's half steps between the rollout's knots: with the discrete
+    // backward form the plan's grid sits 0.1 ms off this 1 ms one (29 of its 30 knots here), and
+    // a policy re-sampled on the rollout's knots alone was 7.7e-3 off at the half steps
+    // (reproduction 3.6e-7 / 3.4e-4, hence the old knots kept in `feedback_corrected`).
     let mut d = X::from_fn(|i, _| ((i as f64 + 1.0) * 0.37).sin());
     d /= d.norm();
     let (again, dx) = rollout(&hyq, &corrected, t0, x_new, d, n, dt);

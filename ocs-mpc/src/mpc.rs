@@ -913,21 +913,53 @@ where
 /// feedforward reset around the rollout `traj` of it from a new initial state,
 /// `u_ff(t_k) = ū(t_k) − K(t_k) x̄(t_k)` on the rollout's grid. Along `traj` it reproduces the
 /// rollout's inputs; off it, `u = ū + K (x − x̄)`.
+///
+/// The old policy's knots inside a rollout segment are kept too, so the law stays exact
+/// between the rollout's knots: there `u_ff = u_ff,old + r` with the residual
+/// `r = ū − (u_ff,old + K x̄)` interpolated from the segment's ends (zero when `traj` is a
+/// rollout of `policy`). Re-sampling on the rollout's grid alone interpolated across the
+/// kinks of `u_ff` and `K` at those knots: measured on the HyQ MPC's plan with a grid 0.1 ms
+/// off the rollout's 1 ms one, 7.7e-3 off the rollout's input at the half steps
+/// (`tests/mpc_warm_start.rs`).
 pub fn feedback_corrected<const NX: usize, const NU: usize>(
     policy: &Policy<NX, NU>,
     traj: &Trajectory<NX, NU>,
 ) -> Result<Policy<NX, NU>, ocs_core::PolicyError> {
-    let mut ff = Vec::with_capacity(traj.len());
-    let mut gains = Vec::with_capacity(traj.len());
-    for k in 0..traj.len() {
-        // At a repeated time (a switch) the first point is the left limit.
-        let left = k + 1 < traj.len() && traj.times[k + 1] == traj.times[k];
-        let g = policy.gain_at(traj.times[k], left);
+    let n = traj.len();
+    let (mut times, mut ff, mut gains, mut modes) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    // At a repeated time (a switch) the first point is the left limit.
+    let left = |k: usize| k + 1 < n && traj.times[k + 1] == traj.times[k];
+    let residual =
+        |k: usize| traj.inputs[k] - policy.input(traj.times[k], &traj.states[k], left(k));
+    let knots = policy.times();
+    for k in 0..n {
+        let t = traj.times[k];
+        let g = policy.gain_at(t, left(k));
+        times.push(t);
         ff.push(traj.inputs[k] - g * traj.states[k]);
         gains.push(g);
+        modes.push(traj.modes[k]);
+        if k + 1 == n || traj.times[k + 1] <= t {
+            continue;
+        }
+        let (t1, r0, r1) = (traj.times[k + 1], residual(k), residual(k + 1));
+        let first = knots.partition_point(|&s| s <= t);
+        for j in first..knots.len() {
+            let tp = knots[j];
+            if tp >= t1 {
+                break;
+            }
+            // A switch of the old policy inside the segment: its left limit, then its right.
+            let lim = j + 1 < knots.len() && knots[j + 1] == tp;
+            let r = r0 + (r1 - r0) * ((tp - t) / (t1 - t));
+            times.push(tp);
+            ff.push(policy.feedforward_at(tp, lim) + r);
+            gains.push(policy.gain_at(tp, lim));
+            modes.push(traj.modes[k]);
+        }
     }
-    Policy::new(traj.times.clone(), ff, gains, traj.modes.clone())?
-        .with_projection(policy.projection())
+    Policy::new(times, ff, gains, modes)?.with_projection(policy.projection())
 }
 
 #[cfg(test)]
@@ -981,6 +1013,47 @@ mod tests {
         )
         .unwrap();
         assert!((three.horizon_end(0.5) - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_corrected_policy_keeps_the_old_knots_between_the_rollouts() {
+        // A scalar law with kinks at 0.35 (and a switch at 0.6) between the rollout's knots
+        // 0, 0.5, 1: re-sampled on those alone, it would miss both.
+        let m = Mode::default();
+        let k = |v: f64| SMatrix::<f64, 1, 1>::new(v);
+        let u = |v: f64| SVector::<f64, 1>::new(v);
+        let times = vec![0.0, 0.35, 0.6, 0.6, 1.0];
+        let ff = vec![u(0.0), u(1.0), u(0.5), u(-0.5), u(0.0)];
+        let gains = vec![k(0.0), k(-2.0), k(-1.0), k(-3.0), k(0.0)];
+        let old = Policy::new(times, ff, gains, vec![m; 5]).unwrap();
+        let x = |t: f64| SVector::<f64, 1>::new(1.0 + t * t);
+        let mut traj = Trajectory::<1, 1>::default();
+        for t in [0.0, 0.5, 1.0] {
+            traj.times.push(t);
+            traj.states.push(x(t));
+            traj.inputs.push(old.input(t, &x(t), false));
+            traj.modes.push(m);
+            traj.mode_ends.push(false);
+        }
+        let new = feedback_corrected(&old, &traj).unwrap();
+        for t in [0.1, 0.35, 0.5, 0.55, 0.6, 0.8] {
+            for left in [false, true] {
+                let (a, b) = (new.input(t, &x(t), left), old.input(t, &x(t), left));
+                assert!((a - b).amax() < 1e-14, "t {t} left {left}: {a} vs {b}");
+            }
+        }
+        // Inputs off the law (a projection, say): the rollout's knots still get ū − K x̄,
+        // and the residual is interpolated between them.
+        traj.inputs[1] += u(0.2);
+        let new = feedback_corrected(&old, &traj).unwrap();
+        for j in 0..3 {
+            let t = traj.times[j];
+            let want = traj.inputs[j] - old.gain_at(t, false) * traj.states[j];
+            assert!((new.feedforward_at(t, false) - want).amax() < 1e-14);
+        }
+        let r = 0.2 * (0.35 / 0.5);
+        let dff = new.feedforward_at(0.35, false) - old.feedforward_at(0.35, false);
+        assert!((dff[0] - r).abs() < 1e-14, "{} vs {r}", dff[0]);
     }
 
     #[test]
