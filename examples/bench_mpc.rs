@@ -10,8 +10,8 @@
 //! starts cold from the operating point with more iterations and is left out of the figures.
 //! One thread runs SLQ, more run FastSLQ (as in the paper). The other MPC settings are the
 //! defaults (`ocs-mpc/data/hyq_mpc.toml`) or `--config`'s; `--form` and `--max-rollouts` set
-//! the solver's backward-pass form and line-search cap (`SlqSettings::backward_form`,
-//! `line_search.max_rollouts`, issue 10's two speed options).
+//! the solver's backward-pass form and line-search cap (`MpcSettings::backward_form`,
+//! `slq.line_search.max_rollouts`, issue 10's two speed options).
 //!
 //! Printed:
 //! - **Table I**: MPC frequency (`1000 / solve_ms` per call, mean ± std), rows = modes ahead,
@@ -228,7 +228,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         None => MpcConfig::default(),
     };
     if let Some(f) = args.form {
-        base.mpc.slq.backward_form = match f {
+        base.mpc.backward_form = match f {
             Form::Adaptive => BackwardForm::Adaptive,
             Form::Discrete => BackwardForm::Discrete,
         };
@@ -242,7 +242,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         "bench_mpc: HyQ trot in place, closed loop, simulated clock ({:.0} Hz calls), {} timed calls per configuration, backward form {:?}, line-search cap {}\nmachine: {cpu}, {cores} cores",
         base.mpc.mpc_rate_hz,
         args.iterations,
-        base.mpc.slq.backward_form,
+        base.mpc.backward_form,
         base.mpc
             .slq
             .line_search

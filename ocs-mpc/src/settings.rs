@@ -1,5 +1,6 @@
 //! MPC settings: one plain struct, loadable from TOML together with the model and the gait.
 
+use ocs_core::slq::BackwardForm;
 use ocs_core::slq::SettingsError;
 use ocs_core::{BackwardPass, SlqSettings};
 use ocs_models::legged::{Gait, HyqError, HyqSettings};
@@ -111,10 +112,18 @@ pub struct MpcSettings {
     /// takes a step, and only the calls whose horizon grew run sequentially (no previous
     /// value on the new mode).
     pub constraint_merit_weight: f64,
+    /// How the MPC's solver solves the Riccati equations. Overrides `slq.backward_form`.
+    /// Default [`BackwardForm::Discrete`]: one stiff-stable step per grid segment, ~4× cheaper
+    /// than the adaptive pass on HyQ. It moves a plan by O(h²) in the 0.01 s grid, which one
+    /// iteration per call re-solved 60 times a second does not notice (the closed-loop tests
+    /// pass unchanged); the offline solver keeps `Adaptive`, whose converged answers are the
+    /// paper's continuous-time ones to the integrator's tolerance.
+    pub backward_form: BackwardForm,
     /// The terminal value: LQR weights and discount.
     pub terminal: TerminalSettings,
     /// The remaining solver settings. `max_iterations`, `backward_pass`, `threads`,
-    /// `forward.max_step` and `constraint_merit_weight` are overridden by the fields above.
+    /// `forward.max_step`, `constraint_merit_weight` and `backward_form` are overridden by the fields
+    /// above.
     pub slq: SlqSettings,
 }
 
@@ -133,6 +142,7 @@ impl Default for MpcSettings {
             deadline_s: None,
             forward_max_step: 0.01,
             constraint_merit_weight: 1e4,
+            backward_form: BackwardForm::Discrete,
             terminal: TerminalSettings::default(),
             slq: SlqSettings::default(),
         }
@@ -264,6 +274,7 @@ impl MpcSettings {
         s.threads = self.threads;
         s.forward.max_step = self.forward_max_step;
         s.constraint_merit_weight = self.constraint_merit_weight;
+        s.backward_form = self.backward_form;
         if self.deadline_s.is_some() {
             s.time_limit = self.deadline_s;
         }
@@ -465,5 +476,14 @@ mod tests {
         assert_eq!(warm.threads, 3);
         assert_eq!(warm.forward.max_step, 0.02);
         assert_eq!(warm.constraint_merit_weight, 1e4);
+        assert_eq!(warm.backward_form, BackwardForm::Discrete);
+        let adaptive = MpcSettings {
+            backward_form: BackwardForm::Adaptive,
+            ..s
+        };
+        assert_eq!(
+            adaptive.solver_settings(false).backward_form,
+            BackwardForm::Adaptive
+        );
     }
 }
