@@ -41,9 +41,9 @@ use std::path::PathBuf;
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
 enum Form {
-    /// The Riccati-like equations by the adaptive integrator (the solver's default).
+    /// The Riccati-like equations by the adaptive integrator (the offline solver's default).
     Adaptive,
-    /// One stiff-stable discrete step per grid segment.
+    /// One stiff-stable discrete step per grid segment (the MPC's default).
     Discrete,
 }
 
