@@ -20,9 +20,16 @@ fn cartpole(final_weight: [f64; 4]) -> Problem<Cartpole> {
 #[test]
 fn a_final_value_acts_as_the_terminal_cost_it_equals() {
     let x0 = Cartpole::initial_state();
+    // A 5 ms grid: both solves converge, and on the 10 ms default their costs differ by
+    // the grid's own error (2.1e-6 once the policy tracked its reference, against 3.8e-6
+    // between the 10 ms and 2.5 ms solutions; 1.3e-7 at 5 ms, 4e-15 at 2.5 ms).
     let settings = SlqSettings {
         hessian: HessianApproximation::Hamiltonian,
         max_iterations: 100,
+        forward: ocs::IntegratorSettings {
+            max_step: 0.005,
+            ..Default::default()
+        },
         ..SlqSettings::default()
     };
     let mut with_cost = Slq::new(settings.clone()).unwrap();
@@ -42,7 +49,15 @@ fn a_final_value_acts_as_the_terminal_cost_it_equals() {
         .unwrap()
         .clone();
     let rel = (a.cost - b.cost).abs() / a.cost;
-    println!("costs {} / {}: {rel:.2e}", a.cost, b.cost);
+    println!(
+        "costs {} / {}: {rel:.2e} ({:?} in {}, {:?} in {})",
+        a.cost,
+        b.cost,
+        a.status,
+        a.iterations.len(),
+        b.status,
+        b.iterations.len()
+    );
     assert_eq!(a.status, Status::Converged);
     assert_eq!(b.status, Status::Converged);
     assert!(rel < 1e-6);

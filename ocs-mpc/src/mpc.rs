@@ -915,37 +915,43 @@ where
     true
 }
 
-/// Lines 16–17 of Algorithm 2 on their own: the policy with the gains of `policy` and the
-/// feedforward reset around the rollout `traj` of it from a new initial state,
-/// `u_ff(t_k) = ū(t_k) − K(t_k) x̄(t_k)` on the rollout's grid. Along `traj` it reproduces the
-/// rollout's inputs; off it, `u = ū + K (x − x̄)`.
+/// Lines 16–17 of Algorithm 2 on their own: the policy with the gains of `policy` reset
+/// around the rollout `traj` of it from a new initial state. Along `traj` it reproduces the
+/// rollout's inputs; off it, `u = ū + K (x − x̄)` around the rollout.
 ///
-/// The old policy's knots inside a rollout segment are kept too, so the law stays exact
-/// between the rollout's knots: there `u_ff = u_ff,old + r` with the residual
-/// `r = ū − (u_ff,old + K x̄)` interpolated from the segment's ends (zero when `traj` is a
-/// rollout of `policy`). Re-sampling on the rollout's grid alone interpolated across the
-/// kinks of `u_ff` and `K` at those knots: measured on the HyQ MPC's plan with a grid 0.1 ms
-/// off the rollout's 1 ms one, 7.7e-3 off the rollout's input at the half steps
-/// (`tests/mpc_warm_start.rs`).
+/// The old policy's knots inside a rollout segment are kept too, and every point keeps the
+/// old law's reference and gain plus the residual `r = ū − u_old(x̄)` interpolated along the
+/// segment (zero when `traj` is a rollout of `policy`): on the union of both grids the old
+/// `ū`, `x̄` and `K` are linear between points, so the law stays exact between the rollout's
+/// knots. Re-sampling on the rollout's grid alone interpolated across the kinks at the old
+/// knots: measured on the HyQ MPC's plan with a grid 0.1 ms off the rollout's 1 ms one,
+/// 7.7e-3 off the rollout's input at the half steps (`tests/mpc_warm_start.rs`).
 pub fn feedback_corrected<const NX: usize, const NU: usize>(
     policy: &Policy<NX, NU>,
     traj: &Trajectory<NX, NU>,
 ) -> Result<Policy<NX, NU>, ocs_core::PolicyError> {
     let n = traj.len();
-    let (mut times, mut ff, mut gains, mut modes) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut times, mut inputs, mut states, mut gains, mut modes) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     // At a repeated time (a switch) the first point is the left limit.
     let left = |k: usize| k + 1 < n && traj.times[k + 1] == traj.times[k];
     let residual =
         |k: usize| traj.inputs[k] - policy.input(traj.times[k], &traj.states[k], left(k));
+    // Each point keeps the old law's reference and gain and adds the residual: on the union
+    // of both grids the old `ū`, `x̄` and `K` are linear between points, so the new law is
+    // the old one plus the residual interpolated along the rollout.
+    let mut push = |t: f64, lim: bool, r: SVector<f64, NU>, mode: Mode| {
+        let (u, x) = policy.reference_at(t, lim);
+        times.push(t);
+        inputs.push(u + r);
+        states.push(x);
+        gains.push(policy.gain_at(t, lim));
+        modes.push(mode);
+    };
     let knots = policy.times();
     for k in 0..n {
         let t = traj.times[k];
-        let g = policy.gain_at(t, left(k));
-        times.push(t);
-        ff.push(traj.inputs[k] - g * traj.states[k]);
-        gains.push(g);
-        modes.push(traj.modes[k]);
+        push(t, left(k), residual(k), traj.modes[k]);
         if k + 1 == n || traj.times[k + 1] <= t {
             continue;
         }
@@ -958,14 +964,16 @@ pub fn feedback_corrected<const NX: usize, const NU: usize>(
             }
             // A switch of the old policy inside the segment: its left limit, then its right.
             let lim = j + 1 < knots.len() && knots[j + 1] == tp;
-            let r = r0 + (r1 - r0) * ((tp - t) / (t1 - t));
-            times.push(tp);
-            ff.push(policy.feedforward_at(tp, lim) + r);
-            gains.push(policy.gain_at(tp, lim));
-            modes.push(traj.modes[k]);
+            push(
+                tp,
+                lim,
+                r0 + (r1 - r0) * ((tp - t) / (t1 - t)),
+                traj.modes[k],
+            );
         }
     }
-    Policy::new(times, ff, gains, modes)?.with_projection(policy.projection())
+    Policy::with_reference(times, inputs, states, gains, modes)?
+        .with_projection(policy.projection())
 }
 
 #[cfg(test)]

@@ -100,11 +100,12 @@ impl<const NX: usize, const NU: usize> Trajectory<NX, NU> {
     /// would otherwise each reallocate at the first horizon longer than they had seen).
     pub fn assign(&mut self, other: &Self) {
         self.clear();
-        copy_into(&mut self.times, &other.times);
-        copy_into(&mut self.states, &other.states);
-        copy_into(&mut self.inputs, &other.inputs);
-        copy_into(&mut self.modes, &other.modes);
-        copy_into(&mut self.mode_ends, &other.mode_ends);
+        let n = other.len();
+        copy_into(&mut self.times, &other.times, n);
+        copy_into(&mut self.states, &other.states, n);
+        copy_into(&mut self.inputs, &other.inputs, n);
+        copy_into(&mut self.modes, &other.modes, n);
+        copy_into(&mut self.mode_ends, &other.mode_ends, n);
     }
 
     /// Linearly interpolated state at `t`.
@@ -227,11 +228,12 @@ impl<const NX: usize, const NU: usize> From<Policy<NX, NU>> for PolicyData<NX, N
     }
 }
 
-/// `dst = src` for an emptied `dst`, reserving `src`'s capacity (see [`Trajectory::assign`]).
+/// `dst = src[..n]` for an emptied `dst`, reserving `src`'s capacity (see
+/// [`Trajectory::assign`]).
 #[allow(clippy::ptr_arg)] // the capacity is the point
-fn copy_into<T: Copy>(dst: &mut Vec<T>, src: &Vec<T>) {
+fn copy_into<T: Copy>(dst: &mut Vec<T>, src: &Vec<T>, n: usize) {
     dst.reserve(src.capacity());
-    dst.extend_from_slice(src);
+    dst.extend_from_slice(&src[..n]);
 }
 
 /// An affine feedback policy around a reference, `u(x, t) = ū(t) + K(t) (x − x̄(t))`, with
@@ -432,25 +434,19 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
     /// Replaces the contents with `other`'s, reusing storage, with at least `other`'s
     /// capacity (as [`Trajectory::assign`]).
     pub fn assign(&mut self, other: &Self) {
-        self.clear();
-        copy_into(&mut self.times, &other.times);
-        copy_into(&mut self.feedforward, &other.feedforward);
-        copy_into(&mut self.gains, &other.gains);
-        copy_into(&mut self.modes, &other.modes);
-        copy_into(&mut self.reference, &other.reference);
-        self.projection = other.projection;
+        self.assign_prefix(other, other.len());
     }
 
     /// Replaces the contents with the first `n` grid points of `other` (all of them if it
-    /// has fewer) and its projection, reusing storage.
+    /// has fewer) and its projection, reusing storage, with at least `other`'s capacity.
     pub fn assign_prefix(&mut self, other: &Self, n: usize) {
         let n = n.min(other.len());
         self.clear();
-        self.times.extend_from_slice(&other.times[..n]);
-        self.feedforward.extend_from_slice(&other.feedforward[..n]);
-        self.gains.extend_from_slice(&other.gains[..n]);
-        self.modes.extend_from_slice(&other.modes[..n]);
-        self.reference.extend_from_slice(&other.reference[..n]);
+        copy_into(&mut self.times, &other.times, n);
+        copy_into(&mut self.feedforward, &other.feedforward, n);
+        copy_into(&mut self.gains, &other.gains, n);
+        copy_into(&mut self.modes, &other.modes, n);
+        copy_into(&mut self.reference, &other.reference, n);
         self.projection = other.projection;
     }
 
