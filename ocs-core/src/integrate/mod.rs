@@ -85,13 +85,13 @@ pub struct IntegratorSettings {
     pub abs_tol: f64,
     /// Relative tolerance (adaptive). Default 1e-5.
     pub rel_tol: f64,
-    /// Largest step [s]. Bounds the grid spacing: the LQ model is interpolated linearly between
+    /// Largest step \[s\]. Bounds the grid spacing: the LQ model is interpolated linearly between
     /// grid points, so this sets how well the backward pass sees the problem (on the cartpole
     /// a 0.05 s grid stalls SLQ at a worse cost than 0.01 s). Default 0.01.
     pub max_step: f64,
-    /// Smallest adaptive step before giving up [s]. Default 1e-10.
+    /// Smallest adaptive step before giving up \[s\]. Default 1e-10.
     pub min_step: f64,
-    /// Step of the fixed-step method [s]. Default 0.01.
+    /// Step of the fixed-step method \[s\]. Default 0.01.
     pub fixed_step: f64,
     /// Most steps (accepted and rejected) per integration call. Default 100 000.
     pub max_steps: usize,

@@ -261,16 +261,16 @@ pub struct IterationLog {
     /// previous iteration's) and the one the next partition computed there in this iteration.
     /// 0 for a sequential pass.
     pub boundary_mismatch: f64,
-    /// Forward pass (the rollout that produced the nominal) [ms].
+    /// Forward pass (the rollout that produced the nominal) \[ms\].
     pub forward_ms: f64,
-    /// LQ approximation [ms].
+    /// LQ approximation \[ms\].
     pub lq_ms: f64,
-    /// Backward pass and controller update [ms].
+    /// Backward pass and controller update \[ms\].
     pub backward_ms: f64,
-    /// Of that, the integration of the Riccati-like equations [ms] (the part FastSLQ runs in
+    /// Of that, the integration of the Riccati-like equations \[ms\] (the part FastSLQ runs in
     /// parallel; with a sequential fallback, the partitioned attempt's time).
     pub riccati_ms: f64,
-    /// Line search [ms].
+    /// Line search \[ms\].
     pub line_search_ms: f64,
     /// Whether the line search stopped at `line_search.max_rollouts` with step lengths left
     /// untried (a bounded iteration cost for the MPC).
@@ -307,7 +307,7 @@ pub struct Solution<const NX: usize, const NU: usize> {
     pub iterations: Vec<IterationLog>,
     /// Start times of the backward-pass partitions (just `t0` for SLQ).
     pub partition_starts: Vec<f64>,
-    /// Backward-pass wall time of each partition in each iteration [ms], row by row
+    /// Backward-pass wall time of each partition in each iteration \[ms\], row by row
     /// (`partition_starts.len()` entries per iteration; 0 where the pass was sequential), to
     /// see FastSLQ's load balance.
     pub partition_backward_ms: Vec<f64>,

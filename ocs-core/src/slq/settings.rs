@@ -270,7 +270,7 @@ pub struct SlqSettings {
     pub line_search: LineSearchSettings,
     /// Threads of the solver's pool (LQ approximation, line search); 0 = all cores. Default 0.
     pub threads: usize,
-    /// Wall-time budget of one solve [s]: checked before each iteration after the first and
+    /// Wall-time budget of one solve \[s\]: checked before each iteration after the first and
     /// between line-search batches; when it runs out the solve ends with `Status::MaxTime`
     /// and the last accepted iterate. Default none.
     pub time_limit: Option<f64>,
