@@ -238,16 +238,17 @@ fn main() -> Result<(), Box<dyn Error>> {
     }
     base.validate()?;
     let (cpu, cores) = machine();
+    let cap = base
+        .mpc
+        .slq
+        .line_search
+        .max_rollouts
+        .map_or("none".to_string(), |k| k.to_string());
     ocs::outln!(
-        "bench_mpc: HyQ trot in place, closed loop, simulated clock ({:.0} Hz calls), {} timed calls per configuration, backward form {:?}, line-search cap {}\nmachine: {cpu}, {cores} cores",
+        "bench_mpc: HyQ trot in place, closed loop, simulated clock ({:.0} Hz calls), {} timed calls per configuration, backward form {:?}, line-search cap {cap}\nmachine: {cpu}, {cores} cores",
         base.mpc.mpc_rate_hz,
         args.iterations,
         base.mpc.backward_form,
-        base.mpc
-            .slq
-            .line_search
-            .max_rollouts
-            .map_or("none".to_string(), |k| k.to_string())
     );
     let mut rows = Vec::new();
     for &m in &args.modes {
@@ -355,7 +356,10 @@ fn main() -> Result<(), Box<dyn Error>> {
     let svg = args.out.join("phases.svg");
     bar_chart(
         &svg,
-        "HyQ MPC: time per call by phase (Fig. 8)",
+        &format!(
+            "HyQ MPC: time per call by phase (Fig. 8), {:?} backward pass, line-search cap {cap}",
+            base.mpc.backward_form
+        ),
         "time per call [ms]",
         &phases,
         &groups,

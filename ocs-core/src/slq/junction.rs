@@ -197,6 +197,20 @@ pub(crate) fn junctions<const NX: usize, const NU: usize>(
         .map(move |k| (k, (k + 1 < n).then_some(k + 1)))
 }
 
+/// The two sides of the junction at grid point `k` (where a mode ends; `next` the first
+/// point of the mode that starts there, if one does), with their multiplier blocks.
+fn sides(
+    k: usize,
+    next: Option<usize>,
+) -> impl Iterator<Item = (usize, JunctionBlock, JunctionBlock)> {
+    [
+        Some((k, JunctionBlock::EndValue, JunctionBlock::EndRate)),
+        next.map(|j| (j, JunctionBlock::StartValue, JunctionBlock::StartRate)),
+    ]
+    .into_iter()
+    .flatten()
+}
+
 /// Multipliers of one block of a junction (zero where the junction has none yet).
 fn block<'a>(nu: Option<&'a [f64]>, b: JunctionBlock, rows: usize, zero: &'a [f64]) -> &'a [f64] {
     nu.map_or(&zero[..rows], |v| {
@@ -230,11 +244,7 @@ where
         let mut q = quadratics
             .as_ref()
             .map(|_| TerminalQuadratic::<NX>::default());
-        let sides = [
-            Some((k, JunctionBlock::EndValue, JunctionBlock::EndRate)),
-            next.map(|j| (j, JunctionBlock::StartValue, JunctionBlock::StartRate)),
-        ];
-        for (i, vb, rb) in sides.into_iter().flatten() {
+        for (i, vb, rb) in sides(k, next) {
             let (x, u) = (&traj.states[i], &traj.inputs[i]);
             evaluate(sys, traj.modes[i], t, x, u, q.is_some(), s)?;
             let (v, c) = charge(
@@ -271,11 +281,7 @@ where
     for (k, next) in junctions(traj) {
         let t = traj.times[k];
         let nu = m.push_junction(t);
-        let sides = [
-            Some((k, JunctionBlock::EndValue, JunctionBlock::EndRate)),
-            next.map(|j| (j, JunctionBlock::StartValue, JunctionBlock::StartRate)),
-        ];
-        for (i, vb, rb) in sides.into_iter().flatten() {
+        for (i, vb, rb) in sides(k, next) {
             let (x, u) = (&traj.states[i], &traj.inputs[i]);
             evaluate(sys, traj.modes[i], t, x, u, false, s)?;
             let r = &s.rows;
