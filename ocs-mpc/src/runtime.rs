@@ -494,6 +494,11 @@ fn run_realtime(
                 on_status(&log);
             }
         }
+        // The last step started at its own time; the run ends with its simulated end.
+        let ahead = (plant.time() - t0) - wall.elapsed().as_secs_f64();
+        if ahead > 0.0 {
+            std::thread::sleep(Duration::from_secs_f64(ahead));
+        }
         stop.store(true, Ordering::Release);
     });
     while let Ok((c, p)) = rx.try_recv() {
