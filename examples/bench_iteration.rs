@@ -51,6 +51,10 @@ struct Args {
     /// Largest forward-pass step, i.e. the time grid's spacing [s].
     #[arg(long, value_delimiter = ',', default_value = "0.01")]
     grid: Vec<f64>,
+    /// Forward-pass tolerances `abs:rel` (`forward.abs_tol`, `forward.rel_tol`): with the
+    /// largest step they set the grid.
+    #[arg(long, value_delimiter = ',', default_value = "1e-7:1e-5")]
+    tol: Vec<String>,
     /// Solver threads.
     #[arg(long, value_delimiter = ',', default_value = "1")]
     threads: Vec<usize>,
@@ -63,6 +67,10 @@ struct Args {
     /// Line-search candidates per call (`line_search.max_rollouts`; 0 = no cap).
     #[arg(long, value_delimiter = ',', default_value = "0")]
     max_rollouts: Vec<usize>,
+    /// Line-search candidates rolled out at once in the timed iterations
+    /// (`line_search.batch`; the MPC's default is one per solver thread).
+    #[arg(long, default_value_t = 2)]
+    batch: usize,
     /// Timed single-iteration solves per configuration.
     #[arg(long, default_value_t = 20)]
     repeats: usize,
@@ -117,9 +125,10 @@ fn main() -> Result<(), Box<dyn Error>> {
         args.repeats
     );
     println!(
-        "{:>5} {:>5} {:>7} {:>7} {:>8} {:>3} {:>3} | {:>13} {:>13} {:>13} {:>13} {:>13} {:>13} | {:>4} {:>5} {:>12} {:>10}",
+        "{:>5} {:>5} {:>11} {:>7} {:>7} {:>8} {:>3} {:>3} | {:>13} {:>13} {:>13} {:>13} {:>13} {:>13} | {:>4} {:>5} {:>12} {:>10}",
         "ahead",
         "grid",
+        "tol",
         "horizon",
         "solver",
         "form",
@@ -139,18 +148,24 @@ fn main() -> Result<(), Box<dyn Error>> {
     let mut configs = Vec::new();
     for &ahead in &args.modes_ahead {
         for &grid in &args.grid {
-            for &solver in &args.solver {
-                for &form in &args.form {
-                    for &threads in &args.threads {
-                        for &cap in &args.max_rollouts {
-                            configs.push((ahead, grid, solver, form, threads, cap));
+            for tol in &args.tol {
+                let (abs, rel) = tol
+                    .split_once(':')
+                    .and_then(|(a, r)| Some((a.parse::<f64>().ok()?, r.parse::<f64>().ok()?)))
+                    .ok_or_else(|| format!("--tol {tol}: expected abs:rel, e.g. 1e-7:1e-5"))?;
+                for &solver in &args.solver {
+                    for &form in &args.form {
+                        for &threads in &args.threads {
+                            for &cap in &args.max_rollouts {
+                                configs.push((ahead, grid, (abs, rel), solver, form, threads, cap));
+                            }
                         }
                     }
                 }
             }
         }
     }
-    for (ahead, grid, solver_kind, form, threads, cap) in configs {
+    for (ahead, grid, (abs_tol, rel_tol), solver_kind, form, threads, cap) in configs {
         let tf = hyq.gait_schedule().phase_end_after(args.t0, ahead + 1);
         let problem = hyq.problem(args.t0, tf)?;
         let mut settings = SlqSettings {
@@ -159,6 +174,8 @@ fn main() -> Result<(), Box<dyn Error>> {
             ..SlqSettings::default()
         };
         settings.forward.max_step = grid;
+        settings.forward.abs_tol = abs_tol;
+        settings.forward.rel_tol = rel_tol;
         settings.backward_form = match form {
             Form::Adaptive => BackwardForm::Adaptive,
             Form::Discrete => BackwardForm::Discrete,
@@ -175,6 +192,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         // nominal). The line-search cap applies to the timed (MPC) iterations only.
         settings.max_iterations = 1;
         settings.line_search.max_rollouts = (cap > 0).then_some(cap);
+        settings.line_search.batch = args.batch;
         solver.update_settings(settings)?;
         let mut x1 = x0;
         x1[10] += args.push;
@@ -195,9 +213,10 @@ fn main() -> Result<(), Box<dyn Error>> {
             format!("{min:>6.2}/{med:>6.2}")
         };
         println!(
-            "{:>5} {:>5} {:>7.2} {:>7} {:>8} {:>3} {:>3} | {} {} {} {} {} {} | {:>4} {:>5} {:>12.6} {:>10}",
+            "{:>5} {:>5} {:>11} {:>7.2} {:>7} {:>8} {:>3} {:>3} | {} {} {} {} {} {} | {:>4} {:>5} {:>12.6} {:>10}",
             ahead,
             grid,
+            format!("{abs_tol:.0e}:{rel_tol:.0e}"),
             tf - args.t0,
             format!("{solver_kind:?}"),
             format!("{form:?}"),

@@ -111,6 +111,13 @@ struct Row {
     phase_ms: Phases,
     /// Calls whose last iteration ran the partitioned backward pass.
     partitioned_calls: usize,
+    /// Mean grid points of a call's nominal (the size of its LQ and backward passes).
+    grid_points_mean: f64,
+    /// Mean line-search rollouts per call.
+    rollouts_mean: f64,
+    /// Calls that took the full step α = 1, and calls that took no step.
+    full_steps: usize,
+    no_steps: usize,
     fell: bool,
     max_abs_roll_deg: f64,
     max_abs_pitch_deg: f64,
@@ -169,6 +176,7 @@ fn measure(
         clock: Clock::Simulated,
         duration,
         standing_height: x0[5],
+        keep_plans: false,
     };
     let log = run(
         &hyq,
@@ -210,6 +218,14 @@ fn measure(
         solve_ms_p99: percentile(&ms, 0.99),
         phase_ms: phases,
         partitioned_calls: timed.iter().filter(|c| c.partitioned).count(),
+        grid_points_mean: timed.iter().map(|c| c.grid_points as f64).sum::<f64>() / n,
+        rollouts_mean: timed
+            .iter()
+            .map(|c| c.line_search_rollouts as f64)
+            .sum::<f64>()
+            / n,
+        full_steps: timed.iter().filter(|c| c.alpha == 1.0).count(),
+        no_steps: timed.iter().filter(|c| c.alpha == 0.0).count(),
         fell: summary.fell,
         max_abs_roll_deg: summary.max_abs_roll_deg,
         max_abs_pitch_deg: summary.max_abs_pitch_deg,
@@ -255,7 +271,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         for &t in &args.threads {
             let r = measure(&base, m, t, args.iterations, cores)?;
             ocs::outln!(
-                "  {m} modes ahead, {} on {t} thread(s){}: {:.1} ± {:.1} Hz, p50 {:.1} ms, p99 {:.1} ms, partitioned {}/{}, fell {}, |roll| ≤ {:.2}°, |pitch| ≤ {:.2}°, failures {}",
+                "  {m} modes ahead, {} on {t} thread(s){}: {:.1} ± {:.1} Hz, p50 {:.1} ms, p99 {:.1} ms, partitioned {}/{}, fell {}, |roll| ≤ {:.2}°, |pitch| ≤ {:.2}°, failures {}\n    grid points {:.1}, line-search rollouts {:.2} per call, α = 1 in {} calls, no step in {}",
                 r.solver,
                 if r.oversubscribed { " (oversubscribed)" } else { "" },
                 r.hz_mean,
@@ -267,7 +283,11 @@ fn main() -> Result<(), Box<dyn Error>> {
                 r.fell,
                 r.max_abs_roll_deg,
                 r.max_abs_pitch_deg,
-                r.mpc_failures
+                r.mpc_failures,
+                r.grid_points_mean,
+                r.rollouts_mean,
+                r.full_steps,
+                r.no_steps,
             );
             rows.push(r);
         }

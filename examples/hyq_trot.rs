@@ -186,6 +186,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         clock,
         duration: args.duration,
         standing_height: x0[5],
+        keep_plans: true,
     };
     let log = run(
         &hyq,

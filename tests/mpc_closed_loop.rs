@@ -99,6 +99,7 @@ fn run_sim(
         clock: Clock::Simulated,
         duration,
         standing_height: h,
+        keep_plans: true,
     };
     run(hyq, planner, plant, s, &options, &mut |_| {})
 }
@@ -188,8 +189,15 @@ fn recovers_from_a_push_with_mass_mismatch_and_noise() {
 fn a_one_iteration_fastslq_mpc_runs_partitioned_from_its_second_call_on() {
     let hyq = model();
     let x0 = hyq.standing_state();
+    // The offline solver's time grid (0.01 s, 1e-7 / 1e-5), not the MPC's coarser default:
+    // what is tested is the hand-over of the value function between calls, and on the
+    // coarser grid the rollouts' noise floor (below) is higher. Measured: with the MPC's
+    // defaults (0.02 s, 1e-5 / 1e-3) calls 10 and 11 fall back for it, on this grid none.
     let s = MpcSettings {
         solver: SolverKind::FastSlq,
+        forward_max_step: 0.01,
+        forward_abs_tol: 1e-7,
+        forward_rel_tol: 1e-5,
         ..settings()
     };
     assert_eq!(s.iterations_per_call, 1);
@@ -479,6 +487,7 @@ fn the_real_time_loop_runs_the_mpc_in_its_own_thread() {
         clock: Clock::RealTime,
         duration: 0.8,
         standing_height: hyq.standing_state()[5],
+        keep_plans: true,
     };
     let log = run(&hyq, &mut mpc, &mut plant, &s, &options, &mut |_| {});
     let sum = summarize(

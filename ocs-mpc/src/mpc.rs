@@ -278,6 +278,10 @@ pub struct Plan<const NX: usize, const NU: usize> {
     pub iterations: usize,
     /// Step of the last iteration.
     pub alpha: f64,
+    /// Grid points of the last iteration's nominal: the size of its LQ and backward passes.
+    pub grid_points: usize,
+    /// Line-search rollouts over the call's iterations.
+    pub line_search_rollouts: usize,
     /// Whether the last iteration's backward pass was partitioned (FastSLQ).
     pub partitioned: bool,
     /// The downgrades the last iteration made (partitioned → sequential, Hamiltonian →
@@ -692,6 +696,8 @@ where
         plan.ise_state_input = sol.ise_state_input;
         plan.iterations = sol.iterations.len();
         plan.alpha = last_it.alpha;
+        plan.grid_points = last_it.grid_points;
+        plan.line_search_rollouts = sol.iterations.iter().map(|i| i.line_search_rollouts).sum();
         plan.partitioned = last_it.partitioned;
         plan.fallbacks = last_it.fallbacks;
         plan.lqr_terminal = lqr_terminal;

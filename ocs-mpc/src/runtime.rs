@@ -85,6 +85,10 @@ pub struct CallLog {
     pub cost: f64,
     /// Step of the last iteration.
     pub alpha: f64,
+    /// Grid points of the last iteration's nominal (0 for a failed call).
+    pub grid_points: usize,
+    /// Line-search rollouts of the call.
+    pub line_search_rollouts: usize,
     /// Partitioned backward pass in the last iteration.
     pub partitioned: bool,
     /// The LQR terminal value was in the problem.
@@ -162,6 +166,8 @@ fn call_log(
             iterations: p.iterations,
             cost: p.cost,
             alpha: p.alpha,
+            grid_points: p.grid_points,
+            line_search_rollouts: p.line_search_rollouts,
             partitioned: p.partitioned,
             lqr_terminal: p.lqr_terminal,
             fallbacks: p.fallbacks,
@@ -178,6 +184,8 @@ fn call_log(
             iterations: 0,
             cost: f64::NAN,
             alpha: 0.0,
+            grid_points: 0,
+            line_search_rollouts: 0,
             partitioned: false,
             lqr_terminal: false,
             fallbacks: ocs_core::Fallbacks::default(),
@@ -215,6 +223,11 @@ pub struct RunOptions {
     pub duration: f64,
     /// CoM height of standing, for the [`fallen`] rule (the run stops when it fires) \[m\].
     pub standing_height: f64,
+    /// Keep every plan in [`RunLog::plans`] (for the report's plots of the plans). `false`
+    /// lets the MPC recycle the plans the controller is done with, so that its calls
+    /// allocate nothing (a benchmark's setting: holding every plan makes each call fill a
+    /// fresh one, ~5 % of a HyQ call in page faults).
+    pub keep_plans: bool,
 }
 
 /// Runs the closed loop; the controller evaluates the plans' policies with `model`'s
@@ -228,26 +241,9 @@ pub fn run(
     options: &RunOptions,
     on_status: &mut dyn FnMut(&RunLog),
 ) -> RunLog {
-    let (duration, standing_height) = (options.duration, options.standing_height);
     let mut log = match options.clock {
-        Clock::Simulated => run_simulated(
-            model,
-            planner,
-            plant,
-            settings,
-            duration,
-            standing_height,
-            on_status,
-        ),
-        Clock::RealTime => run_realtime(
-            model,
-            planner,
-            plant,
-            settings,
-            duration,
-            standing_height,
-            on_status,
-        ),
+        Clock::Simulated => run_simulated(model, planner, plant, settings, options, on_status),
+        Clock::RealTime => run_realtime(model, planner, plant, settings, options, on_status),
     };
     log.footholds = planner.footholds();
     log
@@ -330,6 +326,7 @@ fn first_plan(
     planner: &mut dyn Planner<24, 24>,
     plant: &mut dyn Plant<24, 24>,
     buffer: &PolicyBuffer<Plan<24, 24>>,
+    keep: bool,
     log: &mut RunLog,
 ) {
     let t = plant.time();
@@ -345,7 +342,9 @@ fn first_plan(
     log.calls.push(c);
     if let Ok(p) = r {
         buffer.publish(t, Arc::clone(&p));
-        log.plans.push(p);
+        if keep {
+            log.plans.push(p);
+        }
     }
 }
 
@@ -354,15 +353,19 @@ fn run_simulated(
     planner: &mut dyn Planner<24, 24>,
     plant: &mut dyn Plant<24, 24>,
     s: &MpcSettings,
-    duration: f64,
-    standing_height: f64,
+    options: &RunOptions,
     on_status: &mut dyn FnMut(&RunLog),
 ) -> RunLog {
+    let (duration, standing_height, keep) = (
+        options.duration,
+        options.standing_height,
+        options.keep_plans,
+    );
     let wall = Instant::now();
     let mut log = RunLog::default();
     let buffer = PolicyBuffer::new();
     let t0 = plant.time();
-    first_plan(planner, plant, &buffer, &mut log);
+    first_plan(planner, plant, &buffer, keep, &mut log);
     let mut stepper = Stepper {
         controller: Controller::new(model.clone(), s.control_rate_hz),
         dt: s.sim_dt,
@@ -402,7 +405,9 @@ fn run_simulated(
         while pending.front().is_some_and(|(at, _)| *at <= t + 1e-9) {
             if let Some((at, p)) = pending.pop_front() {
                 buffer.publish(at, Arc::clone(&p));
-                log.plans.push(p);
+                if keep {
+                    log.plans.push(p);
+                }
             }
         }
         if !stepper.step(plant, &buffer, &mut log) {
@@ -422,13 +427,17 @@ fn run_realtime(
     planner: &mut dyn Planner<24, 24>,
     plant: &mut dyn Plant<24, 24>,
     s: &MpcSettings,
-    duration: f64,
-    standing_height: f64,
+    options: &RunOptions,
     on_status: &mut dyn FnMut(&RunLog),
 ) -> RunLog {
+    let (duration, standing_height, keep) = (
+        options.duration,
+        options.standing_height,
+        options.keep_plans,
+    );
     let mut log = RunLog::default();
     let buffer = PolicyBuffer::new();
-    first_plan(planner, plant, &buffer, &mut log);
+    first_plan(planner, plant, &buffer, keep, &mut log);
     let t0 = plant.time();
     let measurement: Mutex<Option<(f64, SVector<f64, 24>)>> = Mutex::new(None);
     let stop = AtomicBool::new(false);
@@ -484,7 +493,7 @@ fn run_realtime(
             while let Ok((c, p)) = rx.try_recv() {
                 log_failure(&c);
                 log.calls.push(c);
-                log.plans.extend(p);
+                log.plans.extend(p.filter(|_| keep));
             }
             if !stepper.step(plant, buffer, &mut log) {
                 break;
@@ -503,7 +512,7 @@ fn run_realtime(
     });
     while let Ok((c, p)) = rx.try_recv() {
         log.calls.push(c);
-        log.plans.extend(p);
+        log.plans.extend(p.filter(|_| keep));
     }
     log.wall_s = wall.elapsed().as_secs_f64();
     log

@@ -97,9 +97,27 @@ pub struct MpcSettings {
     /// is discarded (a deadline miss; the last valid policy stays). `None`: no deadline.
     /// Default `None` (a simulated run must not depend on the machine's speed).
     pub deadline_s: Option<f64>,
-    /// Largest forward-pass step of the MPC's solver \[s\] (it sets the time grid): coarser is
-    /// cheaper per iteration. Overrides `slq.forward.max_step`. Default 0.01.
+    /// Largest forward-pass step of the MPC's solver \[s\]: with the forward tolerances
+    /// below it sets the time grid, and every phase of an iteration costs about its number of
+    /// points. Overrides `slq.forward.max_step`. Default 0.02, with the tolerances 1e-5 /
+    /// 1e-3 (the offline solver's defaults: 0.01 and 1e-7 / 1e-5). Measured on HyQ trotting (BENCHMARKS.md, issue 10): 73 instead
+    /// of 128 grid points per call, 1.6–1.8× the call rate, and the same closed loop (trot
+    /// with a 150 N push: |roll| ≤ 0.51° against 0.52°, drift 0.057 m in both; go-to 1 m:
+    /// goal error 0.019 m in both). Coarser still (0.03 s) loses more than it gains: the
+    /// policy is linear between grid points, the contact constraints hold at the points only,
+    /// and the line search finds no step in 40 % of the calls.
     pub forward_max_step: f64,
+    /// Absolute tolerance of the MPC's adaptive forward pass (the rollouts' step-size
+    /// control). Overrides `slq.forward.abs_tol`. Default 1e-5 (see `forward_max_step`).
+    pub forward_abs_tol: f64,
+    /// Relative tolerance of the MPC's adaptive forward pass. Overrides
+    /// `slq.forward.rel_tol`. Default 1e-3 (see `forward_max_step`).
+    pub forward_rel_tol: f64,
+    /// Line-search candidates rolled out at once (`slq.line_search.batch`, which this
+    /// overrides); 0 = one per solver thread. Default 0: on one thread the solver tries
+    /// α = 1 alone and halves it only when it fails, instead of always paying for the
+    /// α = ½ candidate beside it (2.07 → 1.05 rollouts per HyQ call).
+    pub line_search_batch: usize,
     /// Weight `w` of the state-input constraint ISE in the line-search merit
     /// `cost + w · ISE(g₁)` of the MPC's solver. Overrides `slq.constraint_merit_weight`.
     /// Default 1e4 (the solver's own default is 100). Why larger here: each call's nominal is
@@ -122,7 +140,8 @@ pub struct MpcSettings {
     /// The terminal value: LQR weights and discount.
     pub terminal: TerminalSettings,
     /// The remaining solver settings. `max_iterations`, `backward_pass`, `threads`,
-    /// `forward.max_step`, `constraint_merit_weight` and `backward_form` are overridden by the fields
+    /// `forward.max_step`, `forward.abs_tol`, `forward.rel_tol`, `line_search.batch`,
+    /// `constraint_merit_weight` and `backward_form` are overridden by the fields
     /// above.
     pub slq: SlqSettings,
 }
@@ -140,7 +159,10 @@ impl Default for MpcSettings {
             control_rate_hz: 1000.0,
             sim_dt: 0.001,
             deadline_s: None,
-            forward_max_step: 0.01,
+            forward_max_step: 0.02,
+            forward_abs_tol: 1e-5,
+            forward_rel_tol: 1e-3,
+            line_search_batch: 0,
             constraint_merit_weight: 1e4,
             backward_form: BackwardForm::Discrete,
             terminal: TerminalSettings::default(),
@@ -236,6 +258,12 @@ impl MpcSettings {
         if !(self.forward_max_step.is_finite() && self.forward_max_step > 0.0) {
             return bad("forward_max_step", "must be finite and positive");
         }
+        if self.line_search_batch > 64 {
+            return bad(
+                "line_search_batch",
+                "must be at most 64 (0 = one per thread)",
+            );
+        }
         if !(self.constraint_merit_weight.is_finite() && self.constraint_merit_weight >= 0.0) {
             return bad("constraint_merit_weight", "must be finite and non-negative");
         }
@@ -273,6 +301,16 @@ impl MpcSettings {
         };
         s.threads = self.threads;
         s.forward.max_step = self.forward_max_step;
+        s.forward.abs_tol = self.forward_abs_tol;
+        s.forward.rel_tol = self.forward_rel_tol;
+        s.line_search.batch = match self.line_search_batch {
+            0 => match self.threads {
+                0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+                t => t,
+            }
+            .min(64),
+            b => b,
+        };
         s.constraint_merit_weight = self.constraint_merit_weight;
         s.backward_form = self.backward_form;
         if self.deadline_s.is_some() {
@@ -465,7 +503,9 @@ mod tests {
         let s = MpcSettings {
             solver: SolverKind::FastSlq,
             threads: 3,
-            forward_max_step: 0.02,
+            forward_max_step: 0.03,
+            forward_abs_tol: 1e-6,
+            forward_rel_tol: 1e-4,
             ..MpcSettings::default()
         };
         let first = s.solver_settings(true);
@@ -474,7 +514,22 @@ mod tests {
         assert_eq!(warm.max_iterations, 1);
         assert_eq!(warm.backward_pass, BackwardPass::Partitioned);
         assert_eq!(warm.threads, 3);
-        assert_eq!(warm.forward.max_step, 0.02);
+        assert_eq!(warm.forward.max_step, 0.03);
+        assert_eq!(warm.forward.abs_tol, 1e-6);
+        assert_eq!(warm.forward.rel_tol, 1e-4);
+        // One line-search candidate per solver thread unless set.
+        assert_eq!(warm.line_search.batch, 3);
+        let batch = MpcSettings {
+            line_search_batch: 5,
+            ..s.clone()
+        };
+        assert_eq!(batch.solver_settings(false).line_search.batch, 5);
+        assert!(MpcSettings {
+            line_search_batch: 65,
+            ..s.clone()
+        }
+        .validate()
+        .is_err());
         assert_eq!(warm.constraint_merit_weight, 1e4);
         assert_eq!(warm.backward_form, BackwardForm::Discrete);
         let adaptive = MpcSettings {
