@@ -765,3 +765,26 @@ fn the_structured_projection_equals_the_dense_one_on_hyq_points() {
         }
     }
 }
+
+/// The fused rollout evaluation is the three functions it replaces, bit for bit.
+#[test]
+fn rollout_terms_are_flow_cost_and_contact_equalities() {
+    for hyq in [
+        Hyq::default(),
+        Hyq::with_settings(HyqSettings::walking()).unwrap(),
+    ] {
+        for p in random_points(&hyq, &all_modes(), 4, 17) {
+            let mut g1 = SVector::<f64, 24>::from_element(f64::NAN);
+            let (f, l, n) = hyq.rollout_terms(p.mode, p.t, &p.x, &p.u, &mut g1).unwrap();
+            let mut g1_ref = SVector::<f64, 24>::zeros();
+            let n_ref = hyq
+                .state_input_equality(p.mode, p.t, &p.x, &p.u, &mut g1_ref)
+                .unwrap();
+            assert_eq!(f, hyq.flow(p.mode, p.t, &p.x, &p.u), "{:?}", p.mode);
+            assert_eq!(l, hyq.running_cost(p.mode, p.t, &p.x, &p.u));
+            assert_eq!(n, n_ref);
+            assert!(n > 0, "every HyQ mode has contact or swing equalities");
+            assert_eq!(g1.rows(0, n), g1_ref.rows(0, n));
+        }
+    }
+}

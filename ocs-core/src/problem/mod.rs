@@ -139,6 +139,25 @@ pub trait SwitchedSystem<const NX: usize, const NU: usize>: Send + Sync {
         Ok(0)
     }
 
+    /// What a rollout integrates at one point, in one call: the flow `f(x, u, t)`, the
+    /// running cost `L(x, u, t)` and the state-input equalities `g₁(x, u, t)` (into the first
+    /// rows of `g1`; their count is returned). The default makes the three calls; a model
+    /// whose three share work (HyQ: the kinematics) overrides it to do that work once. It must
+    /// agree with the three functions.
+    fn rollout_terms(
+        &self,
+        mode: Mode,
+        t: f64,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        g1: &mut SVector<f64, NU>,
+    ) -> Result<(SVector<f64, NX>, f64, usize), ModelError> {
+        let f = self.flow(mode, t, x, u);
+        let l = self.running_cost(mode, t, x, u);
+        let n = self.state_input_equality(mode, t, x, u, g1)?;
+        Ok((f, l, n))
+    }
+
     /// Linearised state-input equalities `C δx + D δu + e = 0`.
     fn state_input_equality_linear(
         &self,

@@ -396,8 +396,9 @@ where
                 if passes > 0 {
                     project_onto_inequalities(sys, mode, t, &y.x, &mut u, passes, buffers)?;
                 }
-                dy.x = sys.flow(mode, t, &y.x, &u);
-                dy.cost = sys.running_cost(mode, t, &y.x, &u);
+                let (f, l, n1) = sys.rollout_terms(mode, t, &y.x, &u, &mut g1)?;
+                dy.x = f;
+                dy.cost = l;
                 // At a finite state, name the function that broke (the integrator alone would
                 // only see a non-finite state at the trial step's end).
                 if y.x.iter().all(|v| v.is_finite()) {
@@ -408,7 +409,6 @@ where
                         return Err(non_finite("running_cost", t, mode));
                     }
                 }
-                let n1 = sys.state_input_equality(mode, t, &y.x, &u, &mut g1)?;
                 dy.ise1 = g1.rows(0, n1).norm_squared();
                 let n2 = sys.state_equality(mode, t, &y.x, &mut g2)?;
                 dy.ise2 = g2.rows(0, n2).norm_squared();

@@ -1131,6 +1131,23 @@ impl SwitchedSystem<24, 24> for Hyq {
         Ok(self.equality_impl(mode, t, &pt, None, out, None))
     }
 
+    /// The kinematics once for the flow and the contact equalities.
+    fn rollout_terms(
+        &self,
+        mode: Mode,
+        t: f64,
+        x: &SVector<f64, 24>,
+        u: &SVector<f64, 24>,
+        g1: &mut SVector<f64, 24>,
+    ) -> Result<(SVector<f64, 24>, f64, usize), ModelError> {
+        let pt = self.point(x, u, None);
+        let mut f = SVector::zeros();
+        self.flow_impl(&pt, None, &mut f, None);
+        let l = self.running_cost(mode, t, x, u);
+        let n = self.equality_impl(mode, t, &pt, None, g1, None);
+        Ok((f, l, n))
+    }
+
     fn state_input_equality_linear(
         &self,
         mode: Mode,
