@@ -398,8 +398,10 @@ impl<const NX: usize, const NU: usize> ControllerUpdate<NX, NU> {
     /// Lines 31–32 of Algorithm 1 from the projected data and value function of one point.
     #[inline]
     pub fn compute(&mut self, p: &ProjectedLq<NX, NU>, v: &RiccatiState<NX>) {
-        // (WM)ᵀ = MᵀW since W is symmetric; W M is the same product the Riccati takes.
-        let m_mat = p.pt + p.b.tr_mul(&v.s_mat);
+        // (WM)ᵀ = MᵀW since W is symmetric; W M is the same product the Riccati takes. Bᵀ S
+        // as a transpose and a plain product: nalgebra's `tr_mul` takes a dot product per
+        // entry, ~1.7× slower at 24 × 24.
+        let m_mat = p.pt + p.b.transpose() * v.s_mat;
         self.gain = -(p.w * m_mat) - p.c;
         self.l = -(p.w * (p.r + p.b.tr_mul(&v.s)));
         self.le = -(p.w * p.b.tr_mul(&v.se)) - p.e;

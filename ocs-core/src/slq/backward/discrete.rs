@@ -52,7 +52,8 @@ use nalgebra::{SMatrix, SVector};
 /// The reduced data of one point (module docs).
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct ReducedLq<const NX: usize> {
-    pub a: SMatrix<f64, NX, NX>,
+    /// `Âᵀ`, stored transposed: every product takes it from the left.
+    pub at: SMatrix<f64, NX, NX>,
     pub q: SMatrix<f64, NX, NX>,
     pub e: SMatrix<f64, NX, NX>,
     pub br: SVector<f64, NX>,
@@ -69,7 +70,7 @@ pub(crate) struct ReducedLq<const NX: usize> {
 impl<const NX: usize> Default for ReducedLq<NX> {
     fn default() -> Self {
         Self {
-            a: SMatrix::zeros(),
+            at: SMatrix::zeros(),
             q: SMatrix::zeros(),
             e: SMatrix::zeros(),
             br: SVector::zeros(),
@@ -87,21 +88,23 @@ impl<const NX: usize> ReducedLq<NX> {
     /// From the projected data of a point.
     pub fn assign<const NU: usize>(&mut self, p: &ProjectedLq<NX, NU>) {
         let bw = p.b * p.w;
-        self.e = bw * p.b.transpose();
-        self.e = (self.e + self.e.transpose()) * 0.5;
-        self.br = bw * p.r;
-        self.be = p.b * p.e;
-        if p.pt.iter().all(|&v| v == 0.0) {
+        bw.mul_to(&p.b.transpose(), &mut self.e);
+        symmetrize(&mut self.e);
+        bw.mul_to(&p.r, &mut self.br);
+        p.b.mul_to(&p.e, &mut self.be);
+        if all_zero(p.pt.as_slice()) {
             // No state-input cross term (HyQ): Â = Ã, Q̂ = Q̃.
-            self.a = p.a;
-            self.q = p.q;
-            self.ls = -p.qv;
-            self.le = -p.cre;
+            p.a.transpose_to(&mut self.at);
+            self.q.copy_from(&p.q);
+            self.ls.copy_from(&p.qv);
+            self.ls.neg_mut();
+            self.le.copy_from(&p.cre);
+            self.le.neg_mut();
         } else {
             let pw = p.pt.transpose() * p.w;
-            self.a = p.a - bw * p.pt;
+            (p.a - bw * p.pt).transpose_to(&mut self.at);
             self.q = p.q - pw * p.pt;
-            self.q = (self.q + self.q.transpose()) * 0.5;
+            symmetrize(&mut self.q);
             self.ls = pw * p.r - p.qv;
             self.le = p.pt.tr_mul(&p.e) - p.cre;
         }
@@ -112,16 +115,46 @@ impl<const NX: usize> ReducedLq<NX> {
 
     /// `self ← ½(a + b)`.
     pub fn midpoint(&mut self, a: &Self, b: &Self) {
-        self.a = (a.a + b.a) * 0.5;
-        self.q = (a.q + b.q) * 0.5;
-        self.e = (a.e + b.e) * 0.5;
-        self.br = (a.br + b.br) * 0.5;
-        self.ls = (a.ls + b.ls) * 0.5;
-        self.be = (a.be + b.be) * 0.5;
-        self.le = (a.le + b.le) * 0.5;
-        self.bias = (a.bias + b.bias) * 0.5;
+        mean_to(&a.at, &b.at, &mut self.at);
+        mean_to(&a.q, &b.q, &mut self.q);
+        mean_to(&a.e, &b.e, &mut self.e);
+        mean_to(&a.br, &b.br, &mut self.br);
+        mean_to(&a.ls, &b.ls, &mut self.ls);
+        mean_to(&a.be, &b.be, &mut self.be);
+        mean_to(&a.le, &b.le, &mut self.le);
+        mean_to(&a.bias, &b.bias, &mut self.bias);
         self.half_rwr = 0.5 * (a.half_rwr + b.half_rwr);
         self.er = 0.5 * (a.er + b.er);
+    }
+}
+
+/// Whether every entry is ±0 (a NaN is not), branch-free so that it vectorises.
+#[inline]
+fn all_zero(v: &[f64]) -> bool {
+    v.iter().fold(0u64, |acc, x| acc | (x.to_bits() << 1)) == 0
+}
+
+/// `out ← ½(a + b)`, in place.
+#[inline]
+fn mean_to<const R: usize, const C: usize>(
+    a: &SMatrix<f64, R, C>,
+    b: &SMatrix<f64, R, C>,
+    out: &mut SMatrix<f64, R, C>,
+) {
+    for ((o, x), y) in out.iter_mut().zip(a.iter()).zip(b.iter()) {
+        *o = (x + y) * 0.5;
+    }
+}
+
+/// `m ← ½(m + mᵀ)`, in place.
+#[inline]
+fn symmetrize<const N: usize>(m: &mut SMatrix<f64, N, N>) {
+    for j in 0..N {
+        for i in 0..j {
+            let v = (m[(i, j)] + m[(j, i)]) * 0.5;
+            m[(i, j)] = v;
+            m[(j, i)] = v;
+        }
     }
 }
 
@@ -145,10 +178,23 @@ pub(crate) fn reduced_rhs<const NX: usize>(
 /// The linear part `L` of the right-hand side (module docs).
 #[inline]
 fn linear_rhs<const NX: usize>(d: &ReducedLq<NX>, y: &RiccatiState<NX>, dy: &mut RiccatiState<NX>) {
-    let at_s = d.a.transpose() * y.s_mat;
-    dy.s_mat = -(at_s + at_s.transpose()) - d.q;
-    dy.s = d.ls - d.a.tr_mul(&y.s) - y.s_mat * d.bias;
-    dy.se = d.le - d.a.tr_mul(&y.se) + y.s_mat * d.be;
+    // dS = −(ÂᵀS + (ÂᵀS)ᵀ) − Q̂, with ÂᵀS formed in dS and the sum taken in place.
+    d.at.mul_to(&y.s_mat, &mut dy.s_mat);
+    let m = &mut dy.s_mat;
+    for j in 0..NX {
+        for i in 0..j {
+            let v = -(m[(i, j)] + m[(j, i)]) - d.q[(i, j)];
+            m[(i, j)] = v;
+            m[(j, i)] = v;
+        }
+        m[(j, j)] = -(m[(j, j)] + m[(j, j)]) - d.q[(j, j)];
+    }
+    dy.s.copy_from(&d.ls);
+    dy.s.gemv(-1.0, &d.at, &y.s, 1.0);
+    dy.s.gemv(-1.0, &y.s_mat, &d.bias, 1.0);
+    dy.se.copy_from(&d.le);
+    dy.se.gemv(-1.0, &d.at, &y.se, 1.0);
+    dy.se.gemv(1.0, &y.s_mat, &d.be, 1.0);
     let sigma = y.s + y.se;
     dy.s0 = d.er + d.be.dot(&sigma) - sigma.dot(&d.bias);
 }
@@ -196,21 +242,23 @@ fn linear_step<const NX: usize>(
 }
 
 /// The exact step of the control part `C` backward over `tau` (module docs). `false` if
-/// `I + τSE` is singular (not for `S ⪰ 0`).
+/// `I + τSE` is singular (not for `S ⪰ 0`); `y` is then left partly updated.
 fn control_step<const NX: usize>(d: &ReducedLq<NX>, tau: f64, y: &mut RiccatiState<NX>) -> bool {
     let sigma = y.s + y.se;
     let g = d.e * sigma + d.br;
     let h = d.half_rwr + d.br.dot(&sigma) + 0.5 * sigma.dot(&(d.e * sigma));
-    let mut yk = SMatrix::<f64, NX, NX>::identity() + y.s_mat * d.e * tau;
-    let mut s_new = y.s_mat;
-    let mut s = y.s - y.s_mat * d.br * tau;
-    let mut se = y.se;
-    if !solve_in_place(&mut yk, &mut s_new, &mut s, &mut se) {
+    let mut yk = SMatrix::<f64, NX, NX>::zeros();
+    y.s_mat.mul_to(&d.e, &mut yk);
+    yk *= tau;
+    for i in 0..NX {
+        yk[(i, i)] += 1.0;
+    }
+    y.s.gemv(-tau, &y.s_mat, &d.br, 1.0);
+    let RiccatiState { s_mat, s, se, .. } = y;
+    if !solve_in_place(&mut yk, s_mat, s, se) {
         return false;
     }
-    y.s_mat = (s_new + s_new.transpose()) * 0.5;
-    y.s = s;
-    y.se = se;
+    symmetrize(&mut y.s_mat);
     y.s0 -= tau * (h - 0.5 * tau * g.dot(&(y.s_mat * g)));
     true
 }
@@ -254,13 +302,9 @@ fn solve_in_place<const N: usize>(
                 continue;
             }
             let (pivot, row) = two_columns(a, c, r);
-            for j in c + 1..N {
-                row[j] -= f * pivot[j];
-            }
+            sub_scaled(&mut row[c + 1..], f, &pivot[c + 1..]);
             let (pivot, row) = two_columns(b, c, r);
-            for j in 0..N {
-                row[j] -= f * pivot[j];
-            }
+            sub_scaled(row, f, pivot);
             v[r] -= f * v[c];
             w[r] -= f * w[c];
         }
@@ -278,15 +322,21 @@ fn solve_in_place<const N: usize>(
                 continue;
             }
             let (pivot, row) = two_columns(b, c, r);
-            for j in 0..N {
-                row[j] -= f * pivot[j];
-            }
+            sub_scaled(row, f, pivot);
             v[r] -= f * v[c];
             w[r] -= f * w[c];
         }
     }
     b.transpose_mut();
     true
+}
+
+/// `row ← row − f · pivot` (equal lengths).
+#[inline]
+fn sub_scaled(row: &mut [f64], f: f64, pivot: &[f64]) {
+    for (x, p) in row.iter_mut().zip(pivot) {
+        *x -= f * p;
+    }
 }
 
 /// Columns `c` (read) and `r` (written) of `m`, `c ≠ r`, as slices.
@@ -325,7 +375,7 @@ pub(crate) fn discrete_step<const NX: usize>(
         return false;
     }
     linear_step(mid, d0, 0.5 * h, y, f0, f1, y1);
-    y.s_mat = (y.s_mat + y.s_mat.transpose()) * 0.5;
+    symmetrize(&mut y.s_mat);
     true
 }
 
