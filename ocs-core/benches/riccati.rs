@@ -5,6 +5,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{SMatrix, SVector};
+use ocs_core::__private::bench::DiscreteSegment;
 use ocs_core::slq::riccati::{riccati_rhs, ControllerUpdate, ProjectedLq, RiccatiState};
 use ocs_core::LqPoint;
 use std::hint::black_box;
@@ -119,6 +120,18 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             interp.lerp_from(black_box(&a), black_box(&b2), 0.3);
             black_box(interp.ere)
+        })
+    });
+    // One segment of each backward-pass form: the adaptive pass spends about six right-hand
+    // sides (above) per segment with the Dormand–Prince step; the discrete form one step.
+    let mut seg = DiscreteSegment::default();
+    let mut p_diag = ProjectedLq::default();
+    p_diag.project(&diag, 0.0).unwrap();
+    c.bench_function("discrete_riccati_segment_24x24_trot", |b| {
+        b.iter(|| {
+            let mut y = v.clone();
+            assert!(seg.step(black_box(&p_diag), black_box(&p_diag), 0.016, &mut y));
+            black_box(y.s0)
         })
     });
     let mut up = ControllerUpdate::default();

@@ -34,4 +34,47 @@ pub use trajectory::{
 pub mod __private {
     pub use nalgebra;
     pub use num_dual;
+
+    /// Kernels the benchmarks time on their own; not a stable API.
+    pub mod bench {
+        use crate::slq::backward::discrete::{discrete_step, DiscreteScratch, ReducedLq};
+        use crate::slq::riccati::{ProjectedLq, RiccatiState};
+
+        /// One segment of the discrete backward pass (`BackwardForm::Discrete`), as the solver
+        /// runs it: the reduced data of the segment's two ends, then the step backward over
+        /// `h` from `y`. `false` where the step's linear system is singular.
+        pub struct DiscreteSegment<const NX: usize> {
+            d0: ReducedLq<NX>,
+            d1: ReducedLq<NX>,
+            scratch: DiscreteScratch<NX>,
+        }
+
+        impl<const NX: usize> Default for DiscreteSegment<NX> {
+            fn default() -> Self {
+                Self {
+                    d0: ReducedLq::default(),
+                    d1: ReducedLq::default(),
+                    scratch: DiscreteScratch::default(),
+                }
+            }
+        }
+
+        impl<const NX: usize> DiscreteSegment<NX> {
+            /// Steps `y` backward from the point with data `p1` to the one with `p0`.
+            pub fn step<const NU: usize>(
+                &mut self,
+                p0: &ProjectedLq<NX, NU>,
+                p1: &ProjectedLq<NX, NU>,
+                h: f64,
+                y: &mut RiccatiState<NX>,
+            ) -> bool {
+                self.d0.assign(p0);
+                self.d1.assign(p1);
+                let s = &mut self.scratch;
+                discrete_step(
+                    &self.d0, &self.d1, &mut s.mid, h, y, &mut s.f0, &mut s.f1, &mut s.y1,
+                )
+            }
+        }
+    }
 }

@@ -17,7 +17,7 @@
 //! log-barrier added to the cost (see [`InequalityMethod`]); state-only equalities by the
 //! penalty `½ρ‖g₂‖²` with ρ growing each iteration.
 
-mod backward;
+pub(crate) mod backward;
 mod junction;
 mod multipliers;
 pub mod riccati;

@@ -204,10 +204,10 @@ pub(crate) struct DiscreteScratch<const NX: usize> {
     /// Reduced data at the segment's two ends and its midpoint.
     lo: ReducedLq<NX>,
     hi: ReducedLq<NX>,
-    mid: ReducedLq<NX>,
-    f0: RiccatiState<NX>,
-    f1: RiccatiState<NX>,
-    y1: RiccatiState<NX>,
+    pub(crate) mid: ReducedLq<NX>,
+    pub(crate) f0: RiccatiState<NX>,
+    pub(crate) f1: RiccatiState<NX>,
+    pub(crate) y1: RiccatiState<NX>,
 }
 
 impl<const NX: usize> Default for DiscreteScratch<NX> {
