@@ -34,7 +34,9 @@ use crate::problem::{
     CostQuadratic, InequalityLq, LqPoint, Mode, ModelError, Problem, SwitchedSystem,
     TerminalQuadratic,
 };
-use crate::trajectory::{FinalValue, InputProjection, Policy, Trajectory, ValueFunction};
+use crate::trajectory::{
+    all_finite, FinalValue, InputProjection, Policy, Trajectory, ValueFunction,
+};
 use backward::backward_pass;
 use backward::partitioned::{self as fastslq, Partition};
 use junction::JunctionScratch;
@@ -1571,23 +1573,6 @@ fn lq_is_finite<const NX: usize, const NU: usize>(lq: &LqPoint<NX, NU>) -> bool 
         && fin(lq.state_eq.f.as_slice())
         && fin(lq.state_eq.h.as_slice())
         && ineq_finite
-}
-
-/// Whether every entry is finite, branch-free so it vectorises (`0·v` is ±0 for a finite `v`
-/// and NaN for ±∞ and NaN): a per-entry `is_finite` test cost ~3 µs of a HyQ point.
-fn all_finite(s: &[f64]) -> bool {
-    let mut acc = [0.0f64; 8];
-    let chunks = s.chunks_exact(8);
-    let tail = chunks.remainder();
-    for c in chunks {
-        for (a, v) in acc.iter_mut().zip(c) {
-            *a += v * 0.0;
-        }
-    }
-    for (a, v) in acc.iter_mut().zip(tail) {
-        *a += v * 0.0;
-    }
-    acc.iter().all(|&a| a == 0.0)
 }
 
 /// Adds the augmented-Lagrangian terms at one point: for the state-only equalities the

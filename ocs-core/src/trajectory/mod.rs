@@ -44,6 +44,24 @@ pub fn lerp<const R: usize, const C: usize>(
     a * (1.0 - w) + b * w
 }
 
+/// Whether every entry of `s` is finite, branch-free so that it vectorises (`0·v` is ±0 for a
+/// finite `v` and NaN for ±∞ and NaN): for checking solver data every call (a per-entry
+/// `is_finite` test cost ~3 µs of a HyQ LQ point).
+pub fn all_finite(s: &[f64]) -> bool {
+    let mut acc = [0.0f64; 8];
+    let chunks = s.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v * 0.0;
+        }
+    }
+    for (a, v) in acc.iter_mut().zip(tail) {
+        *a += v * 0.0;
+    }
+    acc.iter().all(|&a| a == 0.0)
+}
+
 /// A state-input trajectory on a time grid, with the active mode and interval ends marked.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Trajectory<const NX: usize, const NU: usize> {
