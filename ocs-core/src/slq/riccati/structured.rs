@@ -14,7 +14,7 @@
 
 use super::{rank_deficient, ProjectedLq, ProjectionFailure};
 use crate::problem::LqPoint;
-use nalgebra::{ComplexField, SMatrix};
+use nalgebra::{ComplexField, SMatrix, SVector};
 
 /// Whether the off-diagonal entries of `m` are all exactly zero.
 pub(super) fn is_diagonal<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
@@ -31,184 +31,136 @@ pub(super) fn rows_are_zero<const R: usize, const C: usize>(
     (0..C).all(|j| s[j * R + from..(j + 1) * R].iter().all(|&v| v == 0.0))
 }
 
-/// One term of a column sum as nalgebra's `gemv` adds it: `col = x v` for the first term,
-/// `col += x v` after.
+/// `Σₖ cols[k]·coef(k)` (k ascending) as nalgebra's `gemv` adds the columns of a product
+/// (`y = x c` for the first column, `y += x c` after), without the terms whose coefficient is
+/// zero. The accumulator is a fixed-length array the compiler keeps in registers.
 #[inline(always)]
-fn add_term(col: &mut [f64], x: &[f64], v: f64, first: &mut bool) {
-    if std::mem::take(first) {
-        col.iter_mut().zip(x).for_each(|(y, x)| *y = x * v);
-    } else {
-        col.iter_mut().zip(x).for_each(|(y, x)| *y += x * v);
-    }
-}
-
-/// `a b` as nalgebra sums it, `out[:, j] = Σₖ a[:, k] b[k, j]` (k ascending), without the terms
-/// where `b[k, j] = 0` or `k ≥ k_end` (columns of `a` from `k_end` on must be zero).
-#[inline]
-pub(crate) fn mul_sparse_right<const R: usize, const K: usize, const C: usize>(
-    a: &SMatrix<f64, R, K>,
-    b: &SMatrix<f64, K, C>,
-    k_end: usize,
-    out: &mut SMatrix<f64, R, C>,
-) {
-    let (a, b) = (a.as_slice(), b.as_slice());
-    for (j, col) in out.as_mut_slice().chunks_exact_mut(R).enumerate() {
-        let mut first = true;
-        for (k, &v) in b[j * K..j * K + k_end].iter().enumerate() {
-            if v != 0.0 {
-                add_term(col, &a[k * R..(k + 1) * R], v, &mut first);
-            }
-        }
-        if first {
-            col.fill(0.0);
+fn combine<const R: usize>(cols: &[[f64; R]], coef: impl Fn(usize) -> f64) -> [f64; R] {
+    let mut acc = [0.0; R];
+    for (k, col) in cols.iter().enumerate() {
+        let v = coef(k);
+        if v != 0.0 {
+            acc.iter_mut().zip(col).for_each(|(y, x)| *y += x * v);
         }
     }
+    acc
 }
 
-/// `(a b)ᵀ` from `bt = bᵀ`, each entry summed as nalgebra's `a b` sums it (k ascending),
-/// without the terms where `a[i, k] = 0`: for a sparse left factor. Transposed so the inner
-/// loop runs over contiguous memory.
-#[inline]
-pub(crate) fn mul_sparse_left_t<const R: usize, const K: usize, const C: usize>(
-    a: &SMatrix<f64, R, K>,
-    bt: &SMatrix<f64, C, K>,
-    ot: &mut SMatrix<f64, C, R>,
-) {
-    let (a, bt) = (a.as_slice(), bt.as_slice());
-    for (i, col) in ot.as_mut_slice().chunks_exact_mut(C).enumerate() {
-        let mut first = true;
-        for k in 0..K {
-            let v = a[k * R + i];
-            if v != 0.0 {
-                add_term(col, &bt[k * C..(k + 1) * C], v, &mut first);
-            }
-        }
-        if first {
-            col.fill(0.0);
-        }
-    }
-}
-
-/// `aᵀ b` from `bt = bᵀ` as nalgebra's `tr_mul` computes it for columns of `R ∉ {2, 3, 4}`
-/// rows (`dot`'s generic loop: eight accumulators over blocks of 8, combined pairwise, then the
-/// tail), without the terms where `a[k, i] = 0`, for all `j` at once.
-#[inline]
-pub(crate) fn tr_mul_sparse_t<const R: usize, const C1: usize, const C2: usize>(
-    a: &SMatrix<f64, R, C1>,
-    bt: &SMatrix<f64, C2, R>,
-    out: &mut SMatrix<f64, C1, C2>,
-) {
-    debug_assert!(
-        !(2..=4).contains(&R),
-        "nalgebra special-cases dot of length 2–4"
-    );
-    let (a, bt) = (a.as_slice(), bt.as_slice());
-    let blocks = R / 8 * 8;
-    for i in 0..C1 {
-        let ai = &a[i * R..(i + 1) * R];
-        let mut acc = [[0.0f64; C2]; 8];
-        for (k, &v) in ai[..blocks].iter().enumerate() {
-            if v == 0.0 {
-                continue;
-            }
-            let bk = &bt[k * C2..(k + 1) * C2];
-            acc[k % 8].iter_mut().zip(bk).for_each(|(y, x)| *y += v * x);
-        }
-        let mut res = [0.0f64; C2];
-        for (j, r) in res.iter_mut().enumerate() {
-            *r += acc[0][j] + acc[4][j];
-            *r += acc[1][j] + acc[5][j];
-            *r += acc[2][j] + acc[6][j];
-            *r += acc[3][j] + acc[7][j];
-        }
-        for (k, &v) in ai.iter().enumerate().skip(blocks) {
-            if v == 0.0 {
-                continue;
-            }
-            let bk = &bt[k * C2..(k + 1) * C2];
-            res.iter_mut().zip(bk).for_each(|(y, x)| *y += v * x);
-        }
-        for (j, r) in res.iter().enumerate() {
-            out[(i, j)] = *r;
-        }
-    }
-}
-
-/// nalgebra's `dot` of two dynamic vectors of length `len` (its generic loop) whose entries
-/// from `x.len()` on are zero.
-#[inline]
-fn dot_padded(x: &[f64], y: &[f64], len: usize) -> f64 {
+/// nalgebra's `dot` (its generic loop: eight accumulators over blocks of 8, combined pairwise,
+/// then the tail) of `x`, zero-padded to length `len`, with each lane `c` of `rows`
+/// (`y_c[k] = rows[k][c]`), for all lanes at once. Accumulator `m` sums the terms `k ≡ m mod 8`
+/// of the blocks in ascending order, as nalgebra's does; terms with `x[k] = 0` are left out.
+#[inline(always)]
+fn dot_lanes<const L: usize>(x: &[f64], rows: &[[f64; L]], len: usize) -> [f64; L] {
+    debug_assert!(x.len() <= len && rows.len() >= x.len());
     let blocks = len / 8 * 8;
-    let m = x.len();
-    let mut acc = [0.0f64; 8];
-    let bm = m.min(blocks);
-    for (xc, yc) in x[..bm].chunks(8).zip(y[..bm].chunks(8)) {
-        for ((a, xv), yv) in acc.iter_mut().zip(xc).zip(yc) {
-            *a += xv * yv;
+    let in_blocks = x.len().min(blocks);
+    let acc: [[f64; L]; 8] = std::array::from_fn(|m| {
+        let mut a = [0.0; L];
+        for k in (m..in_blocks).step_by(8) {
+            let v = x[k];
+            if v != 0.0 {
+                a.iter_mut().zip(&rows[k]).for_each(|(y, r)| *y += v * r);
+            }
         }
+        a
+    });
+    let mut res = [0.0; L];
+    for (c, r) in res.iter_mut().enumerate() {
+        *r += acc[0][c] + acc[4][c];
+        *r += acc[1][c] + acc[5][c];
+        *r += acc[2][c] + acc[6][c];
+        *r += acc[3][c] + acc[7][c];
     }
-    let mut res = 0.0;
-    res += acc[0] + acc[4];
-    res += acc[1] + acc[5];
-    res += acc[2] + acc[6];
-    res += acc[3] + acc[7];
-    for p in blocks..m {
-        res += x[p] * y[p];
+    for k in blocks..x.len() {
+        let v = x[k];
+        if v != 0.0 {
+            res.iter_mut().zip(&rows[k]).for_each(|(y, r)| *y += v * r);
+        }
     }
     res
 }
 
-/// nalgebra's Cholesky factorisation of `[A 0; 0 I]` (`A` the leading `n × n` block of `m`),
-/// in place on the leading block: the zero rows and columns add only zeros, and the identity
-/// factors to itself. `None` where nalgebra's fails.
-fn cholesky_leading<const N: usize>(m: &mut SMatrix<f64, N, N>, n: usize) -> Option<()> {
-    let s = m.as_mut_slice();
+/// nalgebra's Cholesky factorisation of `[A 0; 0 I]` (`A` the leading `n × n` block of `m`,
+/// given by columns), in place on the leading block: the zero rows and columns add only zeros,
+/// and the identity factors to itself. Only the lower triangle is read. `None` where
+/// nalgebra's fails.
+fn cholesky_leading<const N: usize>(m: &mut [[f64; N]; N], n: usize) -> Option<()> {
     for j in 0..n {
-        for k in 0..j {
-            let factor = -s[k * N + j];
-            for i in j..n {
-                s[j * N + i] += factor * s[k * N + i];
-            }
+        let (left, right) = m.split_at_mut(j);
+        let col = &mut right[0][j..n];
+        for lk in left.iter() {
+            let factor = -lk[j];
+            col.iter_mut()
+                .zip(&lk[j..n])
+                .for_each(|(y, x)| *y += factor * x);
         }
-        let diag = s[j * N + j];
+        let diag = col[0];
         if diag == 0.0 {
             return None;
         }
         let denom = diag.try_sqrt()?;
-        s[j * N + j] = denom;
-        for i in j + 1..n {
-            s[j * N + i] /= denom;
-        }
+        col[0] = denom;
+        col[1..].iter_mut().for_each(|v| *v /= denom);
     }
     Some(())
 }
 
 /// nalgebra's `Cholesky::inverse` (identity, then the two triangular solves column by column)
-/// for the factor of `[A 0; 0 I]`: the leading `n × n` block, identity elsewhere.
-fn inverse_leading<const N: usize>(l: &SMatrix<f64, N, N>, n: usize) -> SMatrix<f64, N, N> {
-    let ls = l.as_slice();
-    let mut inv = SMatrix::<f64, N, N>::identity();
-    for c in 0..n {
-        let b = &mut inv.as_mut_slice()[c * N..c * N + n];
-        // L y = e_c.
-        for i in 0..n {
-            let coeff = b[i] / ls[i * N + i];
-            b[i] = coeff;
-            for r in i + 1..n {
-                b[r] += -coeff * ls[i * N + r];
-            }
-        }
-        // Lᵀ x = y, with `dot` over the full length below the diagonal as nalgebra takes it.
-        for i in (0..n).rev() {
-            let dot = dot_padded(&ls[i * N + i + 1..i * N + n], &b[i + 1..n], N - 1 - i);
-            b[i] = (b[i] - dot) / ls[i * N + i];
+/// for the factor `l` (by columns) of `[A 0; 0 I]`, as rows: `inv[i][c]` is entry `(i, c)`.
+/// The columns of the inverse are independent, so the solves run on all of them at once, each
+/// column with its own sequence of operations: row `i` of the forward solve is
+/// `b[i] /= l[i, i]`, then `b[r] += −b[i]·l[r, i]`; of the backward one
+/// `b[i] = (b[i] − dot) / l[i, i]` with `dot` over the full length below the diagonal as
+/// nalgebra takes it.
+fn inverse_leading_rows<const N: usize>(l: &[[f64; N]; N], n: usize) -> [[f64; N]; N] {
+    let mut b = [[0.0; N]; N];
+    for (i, row) in b.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    // L Y = I.
+    for i in 0..n {
+        let lii = l[i][i];
+        let (head, tail) = b.split_at_mut(i + 1);
+        let bi = &mut head[i];
+        bi.iter_mut().for_each(|v| *v /= lii);
+        for (br, &lri) in tail[..n - 1 - i].iter_mut().zip(&l[i][i + 1..n]) {
+            br.iter_mut()
+                .zip(bi.iter())
+                .for_each(|(y, c)| *y += -c * lri);
         }
     }
-    inv
+    // Lᵀ X = Y.
+    for i in (0..n).rev() {
+        let (head, tail) = b.split_at_mut(i + 1);
+        let dot = dot_lanes(&l[i][i + 1..n], tail, N - 1 - i);
+        let lii = l[i][i];
+        head[i]
+            .iter_mut()
+            .zip(&dot)
+            .for_each(|(v, d)| *v = (*v - d) / lii);
+    }
+    b
+}
+
+/// `Q̃ ← (Q̃ + Q̃ᵀ)/2` in place, entry by entry as nalgebra's sum and scaling compute it.
+fn symmetrise<const N: usize>(m: &mut SMatrix<f64, N, N>) {
+    let s = &mut m.data.0;
+    for j in 0..N {
+        for i in 0..=j {
+            let v = (s[j][i] + s[i][j]) * 0.5;
+            s[j][i] = v;
+            s[i][j] = v;
+        }
+    }
 }
 
 /// The projection for a diagonal `R` whose constraint rows from `count` on are zero (checked
 /// by the caller): the general path's operations on the nonzero entries only.
+///
+/// Matrices are handled by their columns (`m.data.0[j]`), fixed-length arrays: the products
+/// are sums of columns (or, for `B C̃` and `C̃ᵀ R C̃`, of rows, from transposed copies) scaled
+/// by single entries, so the compiler vectorises across the independent output entries.
 pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
     p: &mut ProjectedLq<NX, NU>,
     lq: &LqPoint<NX, NU>,
@@ -216,68 +168,151 @@ pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
 ) -> Result<(), ProjectionFailure> {
     let cost = &lq.cost;
     // R's Cholesky factor is diag(√r) and nalgebra's inverse of it diag((1/√r)/√r).
-    let mut r_mat = SMatrix::<f64, NU, NU>::zeros();
-    let mut r_inv = SMatrix::<f64, NU, NU>::zeros();
+    let mut r = [0.0; NU];
+    let mut r_inv = [0.0; NU];
     for j in 0..NU {
         let d = cost.duu[(j, j)];
-        let r = (d + d) * 0.5;
-        if r == 0.0 {
+        let rj = (d + d) * 0.5;
+        if rj == 0.0 {
             return Err(ProjectionFailure::InputCost);
         }
-        let l = r.try_sqrt().ok_or(ProjectionFailure::InputCost)?;
-        r_mat[(j, j)] = r;
-        r_inv[(j, j)] = (1.0 / l) / l;
+        let l = rj.try_sqrt().ok_or(ProjectionFailure::InputCost)?;
+        r[j] = rj;
+        r_inv[j] = (1.0 / l) / l;
     }
-    let a = &lq.flow.a;
-    let b = &lq.flow.b;
-    let pm = &cost.dxu;
     p.copy_unprojected(lq);
     let nc = lq.state_input_eq.count;
     if nc == 0 {
-        p.set_unconstrained(lq, &r_inv);
-    } else {
-        let eq = &lq.state_input_eq;
-        let mut d_rinv = SMatrix::<f64, NU, NU>::zeros();
-        mul_sparse_right(&eq.d, &r_inv, NU, &mut d_rinv);
-        let mut drd = SMatrix::<f64, NU, NU>::zeros();
-        mul_sparse_right(&d_rinv, &eq.d.transpose(), NU, &mut drd);
-        let mut l = drd;
-        cholesky_leading(&mut l, nc).ok_or(ProjectionFailure::Constraints)?;
-        if rank_deficient(&l, nc) {
-            return Err(ProjectionFailure::Constraints);
-        }
-        let drd_inv = inverse_leading(&l, nc);
-        // D†'s columns from nc on are zero (those rows of D are).
-        let mut d_dag = SMatrix::<f64, NU, NU>::zeros();
-        mul_sparse_right(&d_rinv.transpose(), &drd_inv, nc, &mut d_dag);
-        mul_sparse_right(&d_dag, &eq.c, nc, &mut p.c);
-        mul_sparse_right(&d_dag, &eq.e, nc, &mut p.e);
-        let mut dd = SMatrix::<f64, NU, NU>::zeros();
-        mul_sparse_right(&d_dag, &d_rinv, nc, &mut dd);
-        p.w = r_inv - dd;
-        p.w = (p.w + p.w.transpose()) * 0.5;
-        // B C̃, R C̃ and C̃ᵀ(R C̃) from C̃ᵀ, each product's rows being contiguous there.
-        let ct = p.c.transpose();
-        let mut bct = SMatrix::<f64, NX, NX>::zeros();
-        mul_sparse_left_t(b, &ct, &mut bct);
-        p.a = a - bct.transpose();
-        let mut rct = SMatrix::<f64, NX, NU>::zeros();
-        mul_sparse_left_t(&r_mat, &ct, &mut rct);
-        let mut crc = SMatrix::<f64, NX, NX>::zeros();
-        if (2..=4).contains(&NU) {
-            crc = p.c.tr_mul(&rct.transpose());
-        } else {
-            tr_mul_sparse_t(&p.c, &rct, &mut crc);
-        }
-        if pm.iter().all(|&v| v == 0.0) {
-            // P C̃ = 0: the general path subtracts zeros.
-            p.q = cost.dxx + crc;
-        } else {
-            let pc = pm * p.c;
-            p.q = cost.dxx + crc - pc - pc.transpose();
-        }
-        p.set_constraint_terms(lq, &r_mat);
+        p.set_unconstrained(lq, &SMatrix::from_diagonal(&SVector::from(r_inv)));
+        finish(p, lq, rho);
+        return Ok(());
     }
-    p.finish(lq, rho);
+    let eq = &lq.state_input_eq;
+    let d = &eq.d.data.0;
+    // D R⁻¹: column k is D's times R⁻¹[k, k] (nalgebra's other terms are zeros); its rows from
+    // nc on are zero, as D's are.
+    let mut dr = [[0.0; NU]; NU];
+    for ((col, dk), &v) in dr.iter_mut().zip(d).zip(&r_inv) {
+        col.iter_mut().zip(dk).for_each(|(y, x)| *y = x * v);
+    }
+    // D R⁻¹ Dᵀ, its leading nc columns (the rest is the identity padding), factorised.
+    let mut lm = SMatrix::<f64, NU, NU>::zeros();
+    for (j, col) in lm.data.0[..nc].iter_mut().enumerate() {
+        *col = combine(&dr, |k| d[k][j]);
+    }
+    cholesky_leading(&mut lm.data.0, nc).ok_or(ProjectionFailure::Constraints)?;
+    if rank_deficient(&lm, nc) {
+        return Err(ProjectionFailure::Constraints);
+    }
+    let inv = inverse_leading_rows(&lm.data.0, nc);
+    // D† = (D R⁻¹)ᵀ (D R⁻¹ Dᵀ)⁻¹: its columns from nc on are zero (those of the inverse's
+    // leading rows are), and so are the columns of (D R⁻¹)ᵀ.
+    let mut drt = [[0.0; NU]; NU];
+    for (k, col) in drt[..nc].iter_mut().enumerate() {
+        col.iter_mut().zip(&dr).for_each(|(y, x)| *y = x[k]);
+    }
+    let mut d_dag = [[0.0; NU]; NU];
+    for (j, col) in d_dag[..nc].iter_mut().enumerate() {
+        *col = combine(&drt[..nc], |k| inv[k][j]);
+    }
+    let d_dag = &d_dag[..nc];
+    let c = &eq.c.data.0;
+    for (col, cj) in p.c.data.0.iter_mut().zip(c) {
+        *col = combine(d_dag, |k| cj[k]);
+    }
+    p.e.data.0[0] = combine(d_dag, |k| eq.e[k]);
+    // W = R⁻¹ − D† (D R⁻¹), then (W + Wᵀ)/2.
+    let mut w = [[0.0; NU]; NU];
+    for (j, (col, drj)) in w.iter_mut().zip(&dr).enumerate() {
+        *col = combine(d_dag, |k| drj[k]);
+        col.iter_mut()
+            .enumerate()
+            .for_each(|(i, v)| *v = (if i == j { r_inv[i] } else { 0.0 }) - *v);
+    }
+    let pw = &mut p.w.data.0;
+    for j in 0..NU {
+        for i in 0..NU {
+            pw[j][i] = (w[j][i] + w[i][j]) * 0.5;
+        }
+    }
+    // Ã = A − B C̃: by columns of C̃ or by rows of B (from C̃ᵀ), whichever factor has fewer
+    // nonzeros to scale by; each entry sums over k ascending either way.
+    let cm = &p.c.data.0;
+    let mut ct = [[0.0; NX]; NU];
+    for (j, col) in cm.iter().enumerate() {
+        for (row, &v) in ct.iter_mut().zip(col) {
+            row[j] = v;
+        }
+    }
+    let nonzeros = |s: &[f64]| s.iter().filter(|&&v| v != 0.0).count();
+    let bm = &lq.flow.b.data.0;
+    let a_in = &lq.flow.a.data.0;
+    let pa = &mut p.a.data.0;
+    if nonzeros(lq.flow.b.as_slice()) < nonzeros(p.c.as_slice()) {
+        for i in 0..NX {
+            let row = combine(&ct, |k| bm[k][i]);
+            for ((col, aj), v) in pa.iter_mut().zip(a_in).zip(&row) {
+                col[i] = aj[i] - v;
+            }
+        }
+    } else {
+        for ((col, aj), cj) in pa.iter_mut().zip(a_in).zip(cm) {
+            let bc = combine(bm, |k| cj[k]);
+            col.iter_mut()
+                .zip(aj)
+                .zip(&bc)
+                .for_each(|((y, a), v)| *y = a - v);
+        }
+    }
+    // R ẽ, then q̃ = 𝐪 − C̃ᵀ𝐫, C̃ᵀRẽ, ẽᵀRẽ and Q + C̃ᵀ(R C̃); R C̃'s rows are C̃'s times r.
+    let re = SVector::<f64, NU>::from_fn(|k, _| r[k] * p.e[k]);
+    p.ere = p.e.dot(&re);
+    if (2..=4).contains(&NU) {
+        // nalgebra's `dot` special-cases these lengths.
+        let r_mat = SMatrix::<f64, NU, NU>::from_diagonal(&SVector::from(r));
+        let rc = r_mat * p.c;
+        p.q = cost.dxx + p.c.tr_mul(&rc);
+        p.qv = cost.dx - p.c.tr_mul(&cost.du);
+        p.cre = p.c.tr_mul(&re);
+    } else {
+        let qv = dot_lanes(cost.du.as_slice(), &ct, NU);
+        let cre = dot_lanes(re.as_slice(), &ct, NU);
+        for i in 0..NX {
+            p.qv[i] = cost.dx[i] - qv[i];
+            p.cre[i] = cre[i];
+        }
+        for (row, &v) in ct.iter_mut().zip(&r) {
+            row.iter_mut().for_each(|x| *x *= v);
+        }
+        let pq = &mut p.q.data.0;
+        for (i, ci) in cm.iter().enumerate() {
+            let crc = dot_lanes(ci, &ct, NU);
+            for ((col, qj), v) in pq.iter_mut().zip(&cost.dxx.data.0).zip(&crc) {
+                col[i] = qj[i] + v;
+            }
+        }
+    }
+    let pm = &cost.dxu;
+    if pm.iter().any(|&v| v != 0.0) {
+        // Otherwise P C̃ = 0 and the general path subtracts zeros.
+        let pc = pm * p.c;
+        p.q -= pc;
+        p.q -= pc.transpose();
+    }
+    finish(p, lq, rho);
     Ok(())
+}
+
+/// [`ProjectedLq::finish`] with `Q̃` made symmetric in place.
+fn finish<const NX: usize, const NU: usize>(
+    p: &mut ProjectedLq<NX, NU>,
+    lq: &LqPoint<NX, NU>,
+    rho: f64,
+) {
+    let st = &lq.state_eq;
+    if st.count > 0 {
+        p.q += st.f.tr_mul(&st.f) * rho;
+        p.qv += st.f.tr_mul(&st.h) * rho;
+    }
+    symmetrise(&mut p.q);
 }
