@@ -32,17 +32,44 @@ pub(super) fn rows_are_zero<const R: usize, const C: usize>(
 }
 
 /// `Σₖ cols[k]·coef(k)` (k ascending) as nalgebra's `gemv` adds the columns of a product
-/// (`y = x c` for the first column, `y += x c` after), without the terms whose coefficient is
-/// zero. The accumulator is a fixed-length array the compiler keeps in registers.
+/// (`y = x c` for the first column, `y += x c` after), leaving out groups of four consecutive
+/// terms whose coefficients are all zero (terms with a zero coefficient inside a group are
+/// added, as nalgebra adds them). Four terms are added to each entry per pass over `out`: the
+/// compiler vectorises that loop across the entries, and the accumulator goes through memory
+/// once per four terms rather than once per term.
+#[inline(always)]
+fn combine_into<const R: usize>(
+    out: &mut [f64; R],
+    cols: &[[f64; R]],
+    coef: impl Fn(usize) -> f64,
+) {
+    out.fill(0.0);
+    let groups = cols.chunks_exact(4);
+    let tail = groups.remainder();
+    for (g, c) in groups.enumerate() {
+        let k = 4 * g;
+        let v = [coef(k), coef(k + 1), coef(k + 2), coef(k + 3)];
+        if v != [0.0; 4] {
+            for ((((y, a), b), c), d) in out.iter_mut().zip(&c[0]).zip(&c[1]).zip(&c[2]).zip(&c[3])
+            {
+                *y = (((*y + a * v[0]) + b * v[1]) + c * v[2]) + d * v[3];
+            }
+        }
+    }
+    let k0 = cols.len() - tail.len();
+    for (k, col) in tail.iter().enumerate() {
+        let v = coef(k0 + k);
+        if v != 0.0 {
+            out.iter_mut().zip(col).for_each(|(y, x)| *y += x * v);
+        }
+    }
+}
+
+/// [`combine_into`] into a fresh array.
 #[inline(always)]
 fn combine<const R: usize>(cols: &[[f64; R]], coef: impl Fn(usize) -> f64) -> [f64; R] {
     let mut acc = [0.0; R];
-    for (k, col) in cols.iter().enumerate() {
-        let v = coef(k);
-        if v != 0.0 {
-            acc.iter_mut().zip(col).for_each(|(y, x)| *y += x * v);
-        }
-    }
+    combine_into(&mut acc, cols, coef);
     acc
 }
 
@@ -79,6 +106,32 @@ fn dot_lanes<const L: usize>(x: &[f64], rows: &[[f64; L]], len: usize) -> [f64; 
         }
     }
     res
+}
+
+/// [`dot_lanes`] for a dot over the full length `K`: each lane's terms in registers, the loop
+/// over the lanes vectorised (no term left out).
+#[inline(always)]
+fn dot_lanes_full<const K: usize, const L: usize>(
+    x: &[f64; K],
+    rows: &[[f64; L]; K],
+    out: &mut [f64; L],
+) {
+    let blocks = K / 8 * 8;
+    for (c, o) in out.iter_mut().enumerate() {
+        let mut acc = [0.0; 8];
+        for k in 0..blocks {
+            acc[k % 8] += x[k] * rows[k][c];
+        }
+        let mut r = 0.0;
+        r += acc[0] + acc[4];
+        r += acc[1] + acc[5];
+        r += acc[2] + acc[6];
+        r += acc[3] + acc[7];
+        for k in blocks..K {
+            r += x[k] * rows[k][c];
+        }
+        *o = r;
+    }
 }
 
 /// nalgebra's Cholesky factorisation of `[A 0; 0 I]` (`A` the leading `n × n` block of `m`,
@@ -198,7 +251,7 @@ pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
     // D R⁻¹ Dᵀ, its leading nc columns (the rest is the identity padding), factorised.
     let mut lm = SMatrix::<f64, NU, NU>::zeros();
     for (j, col) in lm.data.0[..nc].iter_mut().enumerate() {
-        *col = combine(&dr, |k| d[k][j]);
+        combine_into(col, &dr, |k| d[k][j]);
     }
     cholesky_leading(&mut lm.data.0, nc).ok_or(ProjectionFailure::Constraints)?;
     if rank_deficient(&lm, nc) {
@@ -213,18 +266,18 @@ pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
     }
     let mut d_dag = [[0.0; NU]; NU];
     for (j, col) in d_dag[..nc].iter_mut().enumerate() {
-        *col = combine(&drt[..nc], |k| inv[k][j]);
+        combine_into(col, &drt[..nc], |k| inv[k][j]);
     }
     let d_dag = &d_dag[..nc];
     let c = &eq.c.data.0;
     for (col, cj) in p.c.data.0.iter_mut().zip(c) {
-        *col = combine(d_dag, |k| cj[k]);
+        combine_into(col, d_dag, |k| cj[k]);
     }
-    p.e.data.0[0] = combine(d_dag, |k| eq.e[k]);
+    combine_into(&mut p.e.data.0[0], d_dag, |k| eq.e[k]);
     // W = R⁻¹ − D† (D R⁻¹), then (W + Wᵀ)/2.
     let mut w = [[0.0; NU]; NU];
     for (j, (col, drj)) in w.iter_mut().zip(&dr).enumerate() {
-        *col = combine(d_dag, |k| drj[k]);
+        combine_into(col, d_dag, |k| drj[k]);
         col.iter_mut()
             .enumerate()
             .for_each(|(i, v)| *v = (if i == j { r_inv[i] } else { 0.0 }) - *v);
@@ -275,19 +328,19 @@ pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
         p.qv = cost.dx - p.c.tr_mul(&cost.du);
         p.cre = p.c.tr_mul(&re);
     } else {
-        let qv = dot_lanes(cost.du.as_slice(), &ct, NU);
-        let cre = dot_lanes(re.as_slice(), &ct, NU);
-        for i in 0..NX {
-            p.qv[i] = cost.dx[i] - qv[i];
-            p.cre[i] = cre[i];
+        let mut t = [0.0; NX];
+        dot_lanes_full(&cost.du.data.0[0], &ct, &mut t);
+        for ((q, x), v) in p.qv.iter_mut().zip(&cost.dx).zip(&t) {
+            *q = x - v;
         }
+        dot_lanes_full(&re.data.0[0], &ct, &mut p.cre.data.0[0]);
         for (row, &v) in ct.iter_mut().zip(&r) {
             row.iter_mut().for_each(|x| *x *= v);
         }
         let pq = &mut p.q.data.0;
         for (i, ci) in cm.iter().enumerate() {
-            let crc = dot_lanes(ci, &ct, NU);
-            for ((col, qj), v) in pq.iter_mut().zip(&cost.dxx.data.0).zip(&crc) {
+            dot_lanes_full(ci, &ct, &mut t);
+            for ((col, qj), v) in pq.iter_mut().zip(&cost.dxx.data.0).zip(&t) {
                 col[i] = qj[i] + v;
             }
         }
