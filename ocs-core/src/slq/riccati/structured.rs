@@ -18,8 +18,12 @@ use nalgebra::{ComplexField, SMatrix, SVector};
 
 /// Whether the off-diagonal entries of `m` are all exactly zero.
 pub(super) fn is_diagonal<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
-    let s = m.as_slice();
-    (0..N).all(|j| (0..N).all(|i| i == j || s[j * N + i] == 0.0))
+    // Without early exits, so the compiler vectorises the comparisons.
+    m.data.0.iter().enumerate().fold(true, |ok, (j, col)| {
+        col.iter()
+            .enumerate()
+            .fold(ok, |ok, (i, &v)| ok & (i == j || v == 0.0))
+    })
 }
 
 /// Whether rows `from..` of `m` are all exactly zero.
@@ -43,6 +47,18 @@ fn combine_into<const R: usize>(
     cols: &[[f64; R]],
     coef: impl Fn(usize) -> f64,
 ) {
+    combine_rows_into(out, cols, 0, coef);
+}
+
+/// [`combine_into`] for the rows `lo..lo + out.len()` only.
+#[inline(always)]
+fn combine_rows_into<const R: usize>(
+    out: &mut [f64],
+    cols: &[[f64; R]],
+    lo: usize,
+    coef: impl Fn(usize) -> f64,
+) {
+    let hi = lo + out.len();
     out.fill(0.0);
     let groups = cols.chunks_exact(4);
     let tail = groups.remainder();
@@ -50,7 +66,12 @@ fn combine_into<const R: usize>(
         let k = 4 * g;
         let v = [coef(k), coef(k + 1), coef(k + 2), coef(k + 3)];
         if v != [0.0; 4] {
-            for ((((y, a), b), c), d) in out.iter_mut().zip(&c[0]).zip(&c[1]).zip(&c[2]).zip(&c[3])
+            for ((((y, a), b), c), d) in out
+                .iter_mut()
+                .zip(&c[0][lo..hi])
+                .zip(&c[1][lo..hi])
+                .zip(&c[2][lo..hi])
+                .zip(&c[3][lo..hi])
             {
                 *y = (((*y + a * v[0]) + b * v[1]) + c * v[2]) + d * v[3];
             }
@@ -60,7 +81,9 @@ fn combine_into<const R: usize>(
     for (k, col) in tail.iter().enumerate() {
         let v = coef(k0 + k);
         if v != 0.0 {
-            out.iter_mut().zip(col).for_each(|(y, x)| *y += x * v);
+            out.iter_mut()
+                .zip(&col[lo..hi])
+                .for_each(|(y, x)| *y += x * v);
         }
     }
 }
@@ -248,10 +271,11 @@ pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
     for ((col, dk), &v) in dr.iter_mut().zip(d).zip(&r_inv) {
         col.iter_mut().zip(dk).for_each(|(y, x)| *y = x * v);
     }
-    // D R⁻¹ Dᵀ, its leading nc columns (the rest is the identity padding), factorised.
+    // D R⁻¹ Dᵀ, the lower triangle of its leading nc × nc block (the rest is the identity
+    // padding, and the factorisation reads no other entries), factorised.
     let mut lm = SMatrix::<f64, NU, NU>::zeros();
     for (j, col) in lm.data.0[..nc].iter_mut().enumerate() {
-        combine_into(col, &dr, |k| d[k][j]);
+        combine_rows_into(&mut col[j..nc], &dr, j, |k| d[k][j]);
     }
     cholesky_leading(&mut lm.data.0, nc).ok_or(ProjectionFailure::Constraints)?;
     if rank_deficient(&lm, nc) {
@@ -346,7 +370,7 @@ pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
         }
     }
     let pm = &cost.dxu;
-    if pm.iter().any(|&v| v != 0.0) {
+    if pm.iter().fold(false, |any, &v| any | (v != 0.0)) {
         // Otherwise P C̃ = 0 and the general path subtracts zeros.
         let pc = pm * p.c;
         p.q -= pc;
