@@ -150,7 +150,7 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
     ///
     /// A diagonal `R` (HyQ's, the cartpole's) takes a path that skips the exact zeros of the
     /// data (`riccati/structured.rs`): the same numbers as [`ProjectedLq::project_dense`],
-    /// ~3.5× faster on a HyQ point.
+    /// ~3.7× faster on a HyQ point.
     pub fn project(&mut self, lq: &LqPoint<NX, NU>, rho: f64) -> Result<(), ProjectionFailure> {
         let eq = &lq.state_input_eq;
         if structured::is_diagonal(&lq.cost.duu)

@@ -11,6 +11,15 @@
 //! nalgebra writes them) and only leave out terms that are exact zeros: `s + 0·x = s` in IEEE
 //! arithmetic for finite `x`, so the result is the same number (at most the sign of a zero
 //! entry differs, which no later operation of the solver can see).
+//!
+//! What the kernels do change is the layout: matrices are taken by their columns (fixed-length
+//! arrays), and each product runs over many independent output entries at once (a column sum
+//! scaled by single entries, the two triangular solves on all columns of the inverse, a `dot`
+//! for all entries of a row), so the compiler vectorises across entries while every entry keeps
+//! its own sequence. A zero term may also be kept (adding `0·x` is what nalgebra does), e.g.
+//! inside a group of four column terms that is not all zero. Entries no later operation reads
+//! (the upper triangle of `DR⁻¹Dᵀ`, which the factorisation ignores) are not computed, and the
+//! two halves of a symmetrised matrix are one sum each, `a + b` being `b + a`.
 
 use super::{rank_deficient, ProjectedLq, ProjectionFailure};
 use crate::problem::LqPoint;
@@ -36,11 +45,11 @@ pub(super) fn rows_are_zero<const R: usize, const C: usize>(
 }
 
 /// `Σₖ cols[k]·coef(k)` (k ascending) as nalgebra's `gemv` adds the columns of a product
-/// (`y = x c` for the first column, `y += x c` after), leaving out groups of four consecutive
-/// terms whose coefficients are all zero (terms with a zero coefficient inside a group are
-/// added, as nalgebra adds them). Four terms are added to each entry per pass over `out`: the
-/// compiler vectorises that loop across the entries, and the accumulator goes through memory
-/// once per four terms rather than once per term.
+/// (`y = x c` for the first column, `y += x c` after; here from zero, `0 + x c = x c`),
+/// leaving out groups of four consecutive terms whose coefficients are all zero (terms with a
+/// zero coefficient inside a group are added, as nalgebra adds them). Four terms are added to
+/// each entry per pass over `out`: the compiler vectorises that loop across the entries, and
+/// the accumulator goes through memory once per four terms rather than once per term.
 #[inline(always)]
 fn combine_into<const R: usize>(
     out: &mut [f64; R],
@@ -219,15 +228,19 @@ fn inverse_leading_rows<const N: usize>(l: &[[f64; N]; N], n: usize) -> [[f64; N
     b
 }
 
-/// `Q̃ ← (Q̃ + Q̃ᵀ)/2` in place, entry by entry as nalgebra's sum and scaling compute it.
+/// `Q̃ ← (Q̃ + Q̃ᵀ)/2` in place, entry by entry as nalgebra's sum and scaling compute it (one sum
+/// per pair of entries: the addition commutes).
 fn symmetrise<const N: usize>(m: &mut SMatrix<f64, N, N>) {
     let s = &mut m.data.0;
     for j in 0..N {
-        for i in 0..=j {
-            let v = (s[j][i] + s[i][j]) * 0.5;
-            s[j][i] = v;
-            s[i][j] = v;
+        let (left, right) = s.split_at_mut(j);
+        let col = &mut right[0];
+        for (i, ci) in left.iter_mut().enumerate() {
+            let v = (col[i] + ci[j]) * 0.5;
+            col[i] = v;
+            ci[j] = v;
         }
+        col[j] = (col[j] + col[j]) * 0.5;
     }
 }
 
@@ -235,8 +248,9 @@ fn symmetrise<const N: usize>(m: &mut SMatrix<f64, N, N>) {
 /// by the caller): the general path's operations on the nonzero entries only.
 ///
 /// Matrices are handled by their columns (`m.data.0[j]`), fixed-length arrays: the products
-/// are sums of columns (or, for `B C̃` and `C̃ᵀ R C̃`, of rows, from transposed copies) scaled
-/// by single entries, so the compiler vectorises across the independent output entries.
+/// are sums of columns (for `B C̃`, when `B` has fewer nonzeros than `C̃`, of rows of `C̃`)
+/// scaled by single entries, and the `tr_mul`s are dots for a whole row of the result at once
+/// (from `C̃ᵀ`), so the compiler vectorises across the independent output entries.
 pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
     p: &mut ProjectedLq<NX, NU>,
     lq: &LqPoint<NX, NU>,
