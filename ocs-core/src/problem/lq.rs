@@ -141,6 +141,34 @@ impl InequalityLq {
     pub fn contradiction(&self) -> Option<(usize, usize, f64)> {
         let n = self.count;
         let grad2 = |i: usize| self.dx.row(i).norm_squared() + self.du.row(i).norm_squared();
+        // A necessary condition first, on stack buffers: opposite unit gradients have
+        // opposite projections `ĝ·w` on any fixed `w`. Passing pairs get the full test.
+        const FILTERED: usize = 128;
+        let mut g2 = [0.0; FILTERED];
+        let mut proj = [0.0; FILTERED];
+        let filtered = n <= FILTERED;
+        let mut w_norm = 0.0;
+        if filtered {
+            let cap = self.dx.nrows();
+            let weight = |k: usize| 1.0 + 0.618_033_988_749_895 * ((k * 7 + 3) % 11) as f64;
+            let mut k = 0;
+            for m in [&self.dx, &self.du] {
+                for c in 0..m.ncols() {
+                    let wk = weight(k);
+                    k += 1;
+                    w_norm += wk * wk;
+                    let col = &m.as_slice()[c * cap..c * cap + n];
+                    for ((g, p), v) in g2[..n].iter_mut().zip(&mut proj[..n]).zip(col) {
+                        *g += v * v;
+                        *p += v * wk;
+                    }
+                }
+            }
+            for (p, g) in proj[..n].iter_mut().zip(&g2[..n]) {
+                *p = if *g > 0.0 { *p / g.sqrt() } else { 0.0 };
+            }
+            w_norm = f64::sqrt(w_norm);
+        }
         for i in 0..n {
             let gi = grad2(i);
             if gi == 0.0 {
@@ -150,6 +178,10 @@ impl InequalityLq {
                 continue;
             }
             for j in i + 1..n {
+                // The full test below needs ‖ĝᵢ + ĝⱼ‖ ≤ 1e-6, so |(ĝᵢ + ĝⱼ)·w| ≤ 1e-6‖w‖.
+                if filtered && (proj[i] + proj[j]).abs() > 1e-5 * w_norm {
+                    continue;
+                }
                 let gj = grad2(j);
                 if gj == 0.0 {
                     continue;
@@ -243,6 +275,76 @@ mod tests {
             }
         }
         lin
+    }
+
+    /// The pair test of [`InequalityLq::contradiction`] over all pairs, without its filter.
+    fn contradiction_unfiltered(lin: &InequalityLq) -> Option<(usize, usize, f64)> {
+        let n = lin.count;
+        let g = |i: usize| lin.dx.row(i).norm_squared() + lin.du.row(i).norm_squared();
+        for i in 0..n {
+            if g(i) == 0.0 {
+                if lin.value[i] < 0.0 {
+                    return Some((i, i, lin.value[i]));
+                }
+                continue;
+            }
+            for j in i + 1..n {
+                let (gi, gj) = (g(i), g(j));
+                let dot = lin.dx.row(i).dot(&lin.dx.row(j)) + lin.du.row(i).dot(&lin.du.row(j));
+                if gj == 0.0 || dot >= 0.0 || (dot * dot - gi * gj).abs() > 1e-12 * gi * gj {
+                    continue;
+                }
+                let c = (gi / gj).sqrt();
+                let gap = lin.value[i] + c * lin.value[j];
+                if gap < -1e-9 * (1.0 + lin.value[i].abs() + c * lin.value[j].abs()) {
+                    return Some((i, j, gap));
+                }
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn the_filtered_pair_search_finds_what_the_full_search_finds() {
+        let mut state = 1u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut found = 0;
+        for trial in 0..200 {
+            let n = 3 + trial % 60;
+            let mut lin = InequalityLq::new(n, 5, 4);
+            lin.count = n;
+            for i in 0..n {
+                lin.value[i] = next();
+                for k in 0..5 {
+                    lin.dx[(i, k)] = if next() > 0.0 { next() } else { 0.0 };
+                }
+                for k in 0..4 {
+                    lin.du[(i, k)] = next();
+                }
+            }
+            // Plant an opposite pair (scaled, perturbed at 1e-8) with a negative gap.
+            let (i, j) = (trial % n, (trial * 7 + 1) % n);
+            if i != j {
+                let c = 0.5 + next().abs();
+                for k in 0..5 {
+                    lin.dx[(j, k)] = -c * lin.dx[(i, k)] * (1.0 + 1e-8 * next());
+                }
+                for k in 0..4 {
+                    lin.du[(j, k)] = -c * lin.du[(i, k)];
+                }
+                lin.value[j] = -lin.value[i].abs() * c - 0.1;
+                lin.value[i] = lin.value[i].abs() * 0.5;
+            }
+            let expected = contradiction_unfiltered(&lin);
+            found += usize::from(expected.is_some());
+            assert_eq!(lin.contradiction(), expected, "trial {trial}");
+        }
+        assert!(found > 150, "{found} of 200 trials had a contradiction");
     }
 
     #[test]
