@@ -42,7 +42,8 @@ fn discrete_and_adaptive_reach_the_same_cartpole_optimum_as_the_grid_is_refined(
     }
     // Both converge to the optimum of the same problem; what differs is only how well the
     // backward pass sees it between grid points.
-    // (Measured: 1.1e-5, 2.2e-6, 1.5e-7; both tend to the independent optimum 4.0607598.)
+    // (Measured: 4.9e-5, 2.8e-6, 1.9e-7; both tend to the independent optimum 4.0607598, the
+    // discrete pass from closer: 4.0608193 against the adaptive 4.0610172 at 0.02.)
     assert!(
         gaps[1] < gaps[0] && gaps[2] < gaps[1],
         "relative gaps {gaps:?}"

@@ -44,13 +44,13 @@ pub mod __private {
         /// One segment of the discrete backward pass (`BackwardForm::Discrete`), as the solver
         /// runs it: the reduced data of the segment's two ends, then the step backward over
         /// `h` from `y`. `false` where the step's linear system is singular.
-        pub struct DiscreteSegment<const NX: usize> {
-            d0: ReducedLq<NX>,
-            d1: ReducedLq<NX>,
-            scratch: DiscreteScratch<NX>,
+        pub struct DiscreteSegment<const NX: usize, const NU: usize> {
+            d0: ReducedLq<NX, NU>,
+            d1: ReducedLq<NX, NU>,
+            scratch: DiscreteScratch<NX, NU>,
         }
 
-        impl<const NX: usize> Default for DiscreteSegment<NX> {
+        impl<const NX: usize, const NU: usize> Default for DiscreteSegment<NX, NU> {
             fn default() -> Self {
                 Self {
                     d0: ReducedLq::default(),
@@ -60,9 +60,9 @@ pub mod __private {
             }
         }
 
-        impl<const NX: usize> DiscreteSegment<NX> {
+        impl<const NX: usize, const NU: usize> DiscreteSegment<NX, NU> {
             /// Steps `y` backward from the point with data `p1` to the one with `p0`.
-            pub fn step<const NU: usize>(
+            pub fn step(
                 &mut self,
                 p0: &ProjectedLq<NX, NU>,
                 p1: &ProjectedLq<NX, NU>,
@@ -72,9 +72,7 @@ pub mod __private {
                 self.d0.assign(p0);
                 self.d1.assign(p1);
                 let s = &mut self.scratch;
-                discrete_step(
-                    &self.d0, &self.d1, &mut s.mid, h, y, &mut s.f0, &mut s.f1, &mut s.y1,
-                )
+                discrete_step(&self.d0, &self.d1, h, y, &mut s.linear, &mut s.control)
             }
         }
     }

@@ -24,9 +24,13 @@
 //! with the open-loop-like drift `Â`.
 //!
 //! **The step (Strang splitting).** Over a segment `[t_k, t_{k+1}]` of length `h`, backward:
-//! half a step of `L` (Heun, with the data at `t_{k+1}` and at the midpoint), a full step of
-//! `C` solved exactly with the midpoint data, half a step of `L` (midpoint and `t_k` data). The
-//! exact flow of `C` over a backward time `τ`, with `Y = I + τSE`:
+//! half a step of `C` solved exactly with the data at `t_{k+1}`, a full step of `L` (`S` by one
+//! Heun step from the data at `t_{k+1}` to that at `t_k`, the vectors by two Heun half steps
+//! through the midpoint data, [`linear_step`]), half a step of `C` with the data at `t_k`. The
+//! composition is symmetric and each part second-order in its data (the trapezoidal rule in
+//! time), so the step is second-order accurate in `h` and the discrete pass converges to the
+//! continuous one as the grid is refined (tested). The exact flow of `C` over a backward time
+//! `τ`, with `Y = I + τSE`:
 //!
 //! ```text
 //! S ← Y⁻¹S = S(I + τES)⁻¹,   𝐬 ← Y⁻¹(𝐬 − τ S b_r),   𝐬ₑ ← Y⁻¹𝐬ₑ,
@@ -36,10 +40,15 @@
 //! (`S⁺` the new `S`; the `s₀` line is the exact minimum of the control sub-problem, by the
 //! push-through identity). `S(I + τES)⁻¹` is the discrete Riccati map: it keeps `S` symmetric
 //! positive semi-definite for any `τ` (unconditionally stable where the explicit integrator
-//! needs steps below the closed loop's time constant). The splitting is second-order accurate
-//! in `h`, so the discrete pass converges to the continuous one as the grid is refined (tested);
-//! each segment costs about six `NX³` products, about one and a half evaluations of the
-//! continuous right-hand side, where the adaptive Dormand–Prince pass takes six or more.
+//! needs steps below the closed loop's time constant).
+//!
+//! **Low rank.** `E = BWBᵀ` has the rank `r` of `W`, the number of free input directions (HyQ
+//! in a trot: 10 of 24, the contact constraints fix the rest). Each point factorises `W = ZZᵀ`
+//! once (pivoted Cholesky) and keeps `G = BZ` (`NX × r`), so `E = GGᵀ` and `Y⁻¹` follows from
+//! an `r × r` Cholesky factorisation ([`control_step`]). A segment then costs two `NX³`
+//! products (`ÂᵀS` in the two evaluations of `L`) and about `5 NX² r` for the two control
+//! steps, where the adaptive Dormand–Prince pass takes six or more evaluations of the
+//! continuous right-hand side.
 
 use super::{non_finite_value, Charges};
 use crate::integrate::{IntegrationStats, OdeState};
@@ -49,13 +58,20 @@ use crate::slq::SolverError;
 use crate::trajectory::Trajectory;
 use nalgebra::{SMatrix, SVector};
 
+/// Diagonal left in the pivoted Cholesky factorisation of `W`, relative to its largest
+/// diagonal entry, below which the remaining directions count as constrained (rounding).
+const FACTOR_TOLERANCE: f64 = 1e-12;
+
 /// The reduced data of one point (module docs).
 #[derive(Clone, Debug, PartialEq)]
-pub(crate) struct ReducedLq<const NX: usize> {
+pub(crate) struct ReducedLq<const NX: usize, const NU: usize> {
     /// `Âᵀ`, stored transposed: every product takes it from the left.
     pub at: SMatrix<f64, NX, NX>,
     pub q: SMatrix<f64, NX, NX>,
-    pub e: SMatrix<f64, NX, NX>,
+    /// `G = BZ` in its first `rank` columns, `E = GGᵀ` (`W = ZZᵀ`, module docs).
+    pub g: SMatrix<f64, NX, NU>,
+    /// Free input directions: the rank of `W`.
+    pub rank: usize,
     pub br: SVector<f64, NX>,
     pub ls: SVector<f64, NX>,
     pub be: SVector<f64, NX>,
@@ -67,12 +83,13 @@ pub(crate) struct ReducedLq<const NX: usize> {
     pub er: f64,
 }
 
-impl<const NX: usize> Default for ReducedLq<NX> {
+impl<const NX: usize, const NU: usize> Default for ReducedLq<NX, NU> {
     fn default() -> Self {
         Self {
             at: SMatrix::zeros(),
             q: SMatrix::zeros(),
-            e: SMatrix::zeros(),
+            g: SMatrix::zeros(),
+            rank: 0,
             br: SVector::zeros(),
             ls: SVector::zeros(),
             be: SVector::zeros(),
@@ -84,13 +101,22 @@ impl<const NX: usize> Default for ReducedLq<NX> {
     }
 }
 
-impl<const NX: usize> ReducedLq<NX> {
+impl<const NX: usize, const NU: usize> ReducedLq<NX, NU> {
     /// From the projected data of a point.
-    pub fn assign<const NU: usize>(&mut self, p: &ProjectedLq<NX, NU>) {
-        let bw = p.b * p.w;
-        bw.mul_to(&p.b.transpose(), &mut self.e);
-        symmetrize(&mut self.e);
-        bw.mul_to(&p.r, &mut self.br);
+    pub fn assign(&mut self, p: &ProjectedLq<NX, NU>) {
+        let mut z = SMatrix::<f64, NU, NU>::zeros();
+        self.rank = low_rank_factor(&p.w, &mut z);
+        // G = BZ, column by column, skipping the zeros of Z (HyQ: most of each column).
+        for c in 0..self.rank {
+            let g = &mut self.g.as_mut_slice()[c * NX..(c + 1) * NX];
+            g.fill(0.0);
+            for (k, &zk) in z.column(c).iter().enumerate() {
+                if zk != 0.0 {
+                    axpy(g, zk, &p.b.as_slice()[k * NX..(k + 1) * NX]);
+                }
+            }
+        }
+        self.br = p.b * (p.w * p.r);
         p.b.mul_to(&p.e, &mut self.be);
         if all_zero(p.pt.as_slice()) {
             // No state-input cross term (HyQ): Â = Ã, Q̂ = Q̃.
@@ -101,6 +127,7 @@ impl<const NX: usize> ReducedLq<NX> {
             self.le.copy_from(&p.cre);
             self.le.neg_mut();
         } else {
+            let bw = p.b * p.w;
             let pw = p.pt.transpose() * p.w;
             (p.a - bw * p.pt).transpose_to(&mut self.at);
             self.q = p.q - pw * p.pt;
@@ -113,19 +140,122 @@ impl<const NX: usize> ReducedLq<NX> {
         self.er = p.e.dot(&p.r) - 0.5 * p.ere;
     }
 
-    /// `self ← ½(a + b)`.
-    pub fn midpoint(&mut self, a: &Self, b: &Self) {
+    /// `self ← ½(a + b)` in the fields the linear part reads.
+    fn midpoint_linear(&mut self, a: &Self, b: &Self) {
         mean_to(&a.at, &b.at, &mut self.at);
-        mean_to(&a.q, &b.q, &mut self.q);
-        mean_to(&a.e, &b.e, &mut self.e);
-        mean_to(&a.br, &b.br, &mut self.br);
         mean_to(&a.ls, &b.ls, &mut self.ls);
-        mean_to(&a.be, &b.be, &mut self.be);
         mean_to(&a.le, &b.le, &mut self.le);
+        mean_to(&a.be, &b.be, &mut self.be);
         mean_to(&a.bias, &b.bias, &mut self.bias);
-        self.half_rwr = 0.5 * (a.half_rwr + b.half_rwr);
         self.er = 0.5 * (a.er + b.er);
     }
+
+    /// The free columns of `G`.
+    #[inline]
+    fn free(&self) -> &[f64] {
+        &self.g.as_slice()[..self.rank * NX]
+    }
+
+    /// `Gᵀv` into the first `rank` entries of `out`.
+    #[inline]
+    fn gt_mul(&self, v: &SVector<f64, NX>, out: &mut SVector<f64, NU>) {
+        for (o, g) in out.iter_mut().zip(self.free().chunks_exact(NX)) {
+            *o = dot(g, v.as_slice());
+        }
+    }
+
+    /// `E v = G(Gᵀv)`.
+    #[cfg(test)]
+    fn e_mul(&self, v: &SVector<f64, NX>) -> SVector<f64, NX> {
+        let mut gv = SVector::<f64, NU>::zeros();
+        self.gt_mul(v, &mut gv);
+        let mut out = SVector::<f64, NX>::zeros();
+        for (c, g) in self.free().chunks_exact(NX).enumerate() {
+            axpy(out.as_mut_slice(), gv[c], g);
+        }
+        out
+    }
+
+    /// `E = GGᵀ`, densely (the fallback of the control step, and tests).
+    fn e_dense(&self) -> SMatrix<f64, NX, NX> {
+        let mut e = SMatrix::<f64, NX, NX>::zeros();
+        for g in self.free().chunks_exact(NX) {
+            for (j, col) in e.as_mut_slice().chunks_exact_mut(NX).enumerate() {
+                axpy(col, g[j], g);
+            }
+        }
+        e
+    }
+}
+
+/// A factor `Z` of the symmetric positive semi-definite `w` (`W = ZZᵀ` to rounding) in the
+/// first `r` columns of `z`, by Cholesky factorisation with diagonal pivoting that stops where
+/// the remaining diagonal falls below [`FACTOR_TOLERANCE`] of the largest; returns `r`, the
+/// number of free input directions (HyQ in a trot: 10 of 24). Left-looking:
+/// `z_k = (W e_p − Σ_{j<k} z_j z_j[p]) / √d_p` for the pivot `p` of largest remaining
+/// diagonal `d`, then `d_i −= z_k[i]²`.
+fn low_rank_factor<const N: usize>(w: &SMatrix<f64, N, N>, z: &mut SMatrix<f64, N, N>) -> usize {
+    let mut d: [f64; N] = std::array::from_fn(|i| w[(i, i)]);
+    let largest = d.iter().fold(0.0f64, |m, &v| m.max(v));
+    if !(largest > 0.0 && largest.is_finite()) {
+        return 0;
+    }
+    let floor = FACTOR_TOLERANCE * largest;
+    let mut used = [false; N];
+    for k in 0..N {
+        let (mut p, mut best) = (N, floor);
+        for (i, (&di, &u)) in d.iter().zip(&used).enumerate() {
+            if !u && di > best {
+                (p, best) = (i, di);
+            }
+        }
+        if p == N {
+            return k;
+        }
+        used[p] = true;
+        let inv = 1.0 / best.sqrt();
+        let (done, rest) = z.as_mut_slice().split_at_mut(k * N);
+        let col = &mut rest[..N];
+        col.copy_from_slice(&w.as_slice()[p * N..(p + 1) * N]);
+        for zj in done.chunks_exact(N) {
+            axpy(col, -zj[p], zj);
+        }
+        for (i, v) in col.iter_mut().enumerate() {
+            // Pivoted rows are eliminated: exact zeros, so that G = BZ skips them.
+            *v = if used[i] && i != p { 0.0 } else { *v * inv };
+        }
+        for (di, v) in d.iter_mut().zip(col.iter()) {
+            *di -= v * v;
+        }
+    }
+    N
+}
+
+/// `y ← y + a x` (equal lengths).
+#[inline]
+fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += a * x;
+    }
+}
+
+/// `xᵀy` (equal lengths), four accumulators so that it vectorises.
+#[inline]
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
+    let tail: f64 = xc
+        .remainder()
+        .iter()
+        .zip(yc.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    for (a, b) in xc.zip(yc) {
+        for l in 0..4 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 /// Whether every entry is ±0 (a NaN is not), branch-free so that it vectorises.
@@ -161,99 +291,332 @@ fn symmetrize<const N: usize>(m: &mut SMatrix<f64, N, N>) {
 /// The continuous right-hand side in reduced form (module docs): equal to
 /// [`riccati_rhs`](crate::slq::riccati::riccati_rhs) on the same point.
 #[cfg(test)]
-pub(crate) fn reduced_rhs<const NX: usize>(
-    d: &ReducedLq<NX>,
+pub(crate) fn reduced_rhs<const NX: usize, const NU: usize>(
+    d: &ReducedLq<NX, NU>,
     y: &RiccatiState<NX>,
     dy: &mut RiccatiState<NX>,
 ) {
     linear_rhs(d, y, dy);
-    let es = d.e * y.s_mat;
+    let es = d.e_dense() * y.s_mat;
     dy.s_mat += y.s_mat * es;
-    dy.s += y.s_mat * (d.e * y.s + d.br);
-    dy.se += y.s_mat * (d.e * y.se);
+    dy.s += y.s_mat * (d.e_mul(&y.s) + d.br);
+    dy.se += y.s_mat * d.e_mul(&y.se);
     let sigma = y.s + y.se;
-    dy.s0 += d.half_rwr + d.br.dot(&sigma) + 0.5 * sigma.dot(&(d.e * sigma));
+    dy.s0 += d.half_rwr + d.br.dot(&sigma) + 0.5 * sigma.dot(&d.e_mul(&sigma));
 }
 
 /// The linear part `L` of the right-hand side (module docs).
+#[cfg(test)]
+fn linear_rhs<const NX: usize, const NU: usize>(
+    d: &ReducedLq<NX, NU>,
+    y: &RiccatiState<NX>,
+    dy: &mut RiccatiState<NX>,
+) {
+    matrix_rhs(d, &y.s_mat, &mut dy.s_mat);
+    let k = vector_rhs(d, &y.s_mat, &Vectors::of(y));
+    dy.s = k.s;
+    dy.se = k.se;
+    dy.s0 = k.s0;
+}
+
+/// The matrix line of `L`: `−(ÂᵀS + SÂ) − Q̂`.
 #[inline]
-fn linear_rhs<const NX: usize>(d: &ReducedLq<NX>, y: &RiccatiState<NX>, dy: &mut RiccatiState<NX>) {
-    // dS = −(ÂᵀS + (ÂᵀS)ᵀ) − Q̂, with ÂᵀS formed in dS and the sum taken in place.
-    d.at.mul_to(&y.s_mat, &mut dy.s_mat);
-    let m = &mut dy.s_mat;
+fn matrix_rhs<const NX: usize, const NU: usize>(
+    d: &ReducedLq<NX, NU>,
+    s: &SMatrix<f64, NX, NX>,
+    out: &mut SMatrix<f64, NX, NX>,
+) {
+    // ÂᵀS formed in `out`, the symmetric sum taken in place.
+    d.at.mul_to(s, out);
     for j in 0..NX {
         for i in 0..j {
-            let v = -(m[(i, j)] + m[(j, i)]) - d.q[(i, j)];
-            m[(i, j)] = v;
-            m[(j, i)] = v;
+            let v = -(out[(i, j)] + out[(j, i)]) - d.q[(i, j)];
+            out[(i, j)] = v;
+            out[(j, i)] = v;
         }
-        m[(j, j)] = -(m[(j, j)] + m[(j, j)]) - d.q[(j, j)];
+        out[(j, j)] = -(out[(j, j)] + out[(j, j)]) - d.q[(j, j)];
     }
-    dy.s.copy_from(&d.ls);
-    dy.s.gemv(-1.0, &d.at, &y.s, 1.0);
-    dy.s.gemv(-1.0, &y.s_mat, &d.bias, 1.0);
-    dy.se.copy_from(&d.le);
-    dy.se.gemv(-1.0, &d.at, &y.se, 1.0);
-    dy.se.gemv(1.0, &y.s_mat, &d.be, 1.0);
-    let sigma = y.s + y.se;
-    dy.s0 = d.er + d.be.dot(&sigma) - sigma.dot(&d.bias);
+}
+
+/// The vector lines of `L` at the matrix `s_mat`.
+#[inline]
+fn vector_rhs<const NX: usize, const NU: usize>(
+    d: &ReducedLq<NX, NU>,
+    s_mat: &SMatrix<f64, NX, NX>,
+    v: &Vectors<NX>,
+) -> Vectors<NX> {
+    let mut s = d.ls;
+    s.gemv(-1.0, &d.at, &v.s, 1.0);
+    s.gemv(-1.0, s_mat, &d.bias, 1.0);
+    let mut se = d.le;
+    se.gemv(-1.0, &d.at, &v.se, 1.0);
+    se.gemv(1.0, s_mat, &d.be, 1.0);
+    let sigma = v.s + v.se;
+    Vectors {
+        s,
+        se,
+        s0: d.er + d.be.dot(&sigma) - sigma.dot(&d.bias),
+    }
 }
 
 /// Scratch of one discrete step.
-pub(crate) struct DiscreteScratch<const NX: usize> {
-    /// Reduced data at the segment's two ends and its midpoint.
-    lo: ReducedLq<NX>,
-    hi: ReducedLq<NX>,
-    pub(crate) mid: ReducedLq<NX>,
-    pub(crate) f0: RiccatiState<NX>,
-    pub(crate) f1: RiccatiState<NX>,
-    pub(crate) y1: RiccatiState<NX>,
+pub(crate) struct DiscreteScratch<const NX: usize, const NU: usize> {
+    /// Reduced data at the segment's two ends.
+    pub(crate) lo: ReducedLq<NX, NU>,
+    pub(crate) hi: ReducedLq<NX, NU>,
+    pub(crate) linear: LinearScratch<NX, NU>,
+    pub(crate) control: ControlScratch<NX, NU>,
 }
 
-impl<const NX: usize> Default for DiscreteScratch<NX> {
+impl<const NX: usize, const NU: usize> Default for DiscreteScratch<NX, NU> {
     fn default() -> Self {
         Self {
             lo: ReducedLq::default(),
             hi: ReducedLq::default(),
-            mid: ReducedLq::default(),
-            f0: RiccatiState::default(),
-            f1: RiccatiState::default(),
-            y1: RiccatiState::default(),
+            linear: LinearScratch::default(),
+            control: ControlScratch::default(),
         }
     }
 }
 
-/// Heun's step of `L` backward over `tau` from data `da` (at the start) to `db` (at the end).
-fn linear_step<const NX: usize>(
-    da: &ReducedLq<NX>,
-    db: &ReducedLq<NX>,
-    tau: f64,
-    y: &mut RiccatiState<NX>,
-    f0: &mut RiccatiState<NX>,
-    f1: &mut RiccatiState<NX>,
-    y1: &mut RiccatiState<NX>,
-) {
-    linear_rhs(da, y, f0);
-    y1.copy_from(y);
-    y1.axpy(-tau, f0);
-    linear_rhs(db, y1, f1);
-    y.axpy(-0.5 * tau, f0);
-    y.axpy(-0.5 * tau, f1);
+/// Scratch of the control step: `SG`, the Cholesky factor `L` of `I/τ + GᵀSG`, `SGL⁻ᵀ`.
+pub(crate) struct ControlScratch<const NX: usize, const NU: usize> {
+    sg: SMatrix<f64, NX, NU>,
+    chol: SMatrix<f64, NU, NU>,
+    xt: SMatrix<f64, NX, NU>,
 }
 
-/// The exact step of the control part `C` backward over `tau` (module docs). `false` if
-/// `I + τSE` is singular (not for `S ⪰ 0`); `y` is then left partly updated.
-fn control_step<const NX: usize>(d: &ReducedLq<NX>, tau: f64, y: &mut RiccatiState<NX>) -> bool {
+impl<const NX: usize, const NU: usize> Default for ControlScratch<NX, NU> {
+    fn default() -> Self {
+        Self {
+            sg: SMatrix::zeros(),
+            chol: SMatrix::zeros(),
+            xt: SMatrix::zeros(),
+        }
+    }
+}
+
+/// The step of `L` backward over `h` from the data `d1` at the segment's end to `d0` at its
+/// start: `S` by Heun's method (two products `ÂᵀS`), the vectors by two Heun half steps through
+/// the midpoint data with `S` linear between its two ends (matrix-vector products only). The
+/// vectors carry the costate, which sets where SLQ converges: with one full Heun step they
+/// moved the cartpole swing-up's optimum 40× further from the continuous one at a 0.02 s grid
+/// (`tests/backward_forms.rs`).
+fn linear_step<const NX: usize, const NU: usize>(
+    d0: &ReducedLq<NX, NU>,
+    d1: &ReducedLq<NX, NU>,
+    h: f64,
+    y: &mut RiccatiState<NX>,
+    w: &mut LinearScratch<NX, NU>,
+) {
+    let s_end = &mut w.s_end;
+    // S: Heun.
+    matrix_rhs(d1, &y.s_mat, &mut w.f0);
+    s_end.copy_from(&y.s_mat);
+    axpy(s_end.as_mut_slice(), -h, w.f0.as_slice());
+    matrix_rhs(d0, s_end, &mut w.f1);
+    s_end.copy_from(&y.s_mat);
+    axpy(s_end.as_mut_slice(), -0.5 * h, w.f0.as_slice());
+    axpy(s_end.as_mut_slice(), -0.5 * h, w.f1.as_slice());
+    // The vectors: two half steps, S at the midpoint the mean of its ends.
+    mean_to(&y.s_mat, s_end, &mut w.s_mid);
+    w.mid.midpoint_linear(d0, d1);
+    let half = 0.5 * h;
+    let mut v = Vectors::of(y);
+    for (da, db, sa, sb) in [
+        (d1, &w.mid, &y.s_mat, &w.s_mid),
+        (&w.mid, d0, &w.s_mid, &*s_end),
+    ] {
+        let k0 = vector_rhs(da, sa, &v);
+        let k1 = vector_rhs(db, sb, &v.plus(-half, &k0));
+        v = v.plus(-0.5 * half, &k0).plus(-0.5 * half, &k1);
+    }
+    y.s_mat.copy_from(s_end);
+    y.s = v.s;
+    y.se = v.se;
+    y.s0 = v.s0;
+}
+
+/// The vector part `(𝐬, 𝐬ₑ, s₀)` of a Riccati state.
+#[derive(Clone, Copy)]
+struct Vectors<const NX: usize> {
+    s: SVector<f64, NX>,
+    se: SVector<f64, NX>,
+    s0: f64,
+}
+
+impl<const NX: usize> Vectors<NX> {
+    fn of(y: &RiccatiState<NX>) -> Self {
+        Self {
+            s: y.s,
+            se: y.se,
+            s0: y.s0,
+        }
+    }
+
+    /// `self + a·k`.
+    #[inline]
+    fn plus(&self, a: f64, k: &Self) -> Self {
+        Self {
+            s: self.s + k.s * a,
+            se: self.se + k.se * a,
+            s0: self.s0 + a * k.s0,
+        }
+    }
+}
+
+/// Scratch of the linear part's step.
+pub(crate) struct LinearScratch<const NX: usize, const NU: usize> {
+    f0: SMatrix<f64, NX, NX>,
+    f1: SMatrix<f64, NX, NX>,
+    s_end: SMatrix<f64, NX, NX>,
+    s_mid: SMatrix<f64, NX, NX>,
+    /// The segment's midpoint data (the linear part's fields only).
+    mid: ReducedLq<NX, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Default for LinearScratch<NX, NU> {
+    fn default() -> Self {
+        Self {
+            f0: SMatrix::zeros(),
+            f1: SMatrix::zeros(),
+            s_end: SMatrix::zeros(),
+            s_mid: SMatrix::zeros(),
+            mid: ReducedLq::default(),
+        }
+    }
+}
+
+/// The exact step of the control part `C` backward over `tau` (module docs), in the low-rank
+/// form: with `E = GGᵀ` (`G` of `r` columns) and `M = I/τ + GᵀSG` (`r × r`), the push-through
+/// identity gives `Y⁻¹ = I − SGM⁻¹Gᵀ`, so with `M = LLᵀ` and `X = SGL⁻ᵀ`
+///
+/// ```text
+/// S ← S − XXᵀ,   v ← v − X L⁻¹Gᵀv   (v = 𝐬 − τSb_r, 𝐬ₑ)
+/// ```
+///
+/// about `2.5 NX² r` multiplications against `NX³` for `SE` and `⅔NX³ + 2NX³` for the dense
+/// solve with `Y`. Where `M` is not positive definite (`S` indefinite) the dense solve is taken
+/// instead. `false` if `Y` is singular (not for `S ⪰ 0`); `y` is then left partly updated.
+fn control_step<const NX: usize, const NU: usize>(
+    d: &ReducedLq<NX, NU>,
+    tau: f64,
+    y: &mut RiccatiState<NX>,
+    w: &mut ControlScratch<NX, NU>,
+) -> bool {
+    let r = d.rank;
     let sigma = y.s + y.se;
-    let g = d.e * sigma + d.br;
-    let h = d.half_rwr + d.br.dot(&sigma) + 0.5 * sigma.dot(&(d.e * sigma));
+    let mut gs = SVector::<f64, NU>::zeros();
+    d.gt_mul(&sigma, &mut gs);
+    // g = Eσ + b_r, H(σ) = ½rᵀWr + b_rᵀσ + ½σᵀEσ.
+    let mut g = d.br;
+    for (c, gc) in d.free().chunks_exact(NX).enumerate() {
+        axpy(g.as_mut_slice(), gs[c], gc);
+    }
+    let h = d.half_rwr + d.br.dot(&sigma) + 0.5 * gs.rows(0, r).norm_squared();
+    y.s.gemv(-tau, &y.s_mat, &d.br, 1.0);
+    if r > 0 {
+        // SG, column by column.
+        for (c, gc) in d.free().chunks_exact(NX).enumerate() {
+            let out = &mut w.sg.as_mut_slice()[c * NX..(c + 1) * NX];
+            out.fill(0.0);
+            for (k, &gk) in gc.iter().enumerate() {
+                if gk != 0.0 {
+                    axpy(out, gk, &y.s_mat.as_slice()[k * NX..(k + 1) * NX]);
+                }
+            }
+        }
+        // The lower triangle of M = I/τ + GᵀSG, factorised in place (column-oriented).
+        let inv_tau = 1.0 / tau;
+        for j in 0..r {
+            let sgj = &w.sg.as_slice()[j * NX..(j + 1) * NX];
+            for i in j..r {
+                let gi = &d.g.as_slice()[i * NX..(i + 1) * NX];
+                w.chol[(i, j)] = dot(gi, sgj) + if i == j { inv_tau } else { 0.0 };
+            }
+        }
+        if !cholesky_lower(&mut w.chol, r) {
+            return dense_control_step(d, tau, y, g, h);
+        }
+        // X = SG L⁻ᵀ: column j is (SG_j − Σ_{i<j} X_i L_ji) / L_jj.
+        for j in 0..r {
+            let (done, rest) = w.xt.as_mut_slice().split_at_mut(j * NX);
+            let xj = &mut rest[..NX];
+            xj.copy_from_slice(&w.sg.as_slice()[j * NX..(j + 1) * NX]);
+            for (i, xi) in done.chunks_exact(NX).enumerate() {
+                axpy(xj, -w.chol[(j, i)], xi);
+            }
+            let inv = 1.0 / w.chol[(j, j)];
+            xj.iter_mut().for_each(|v| *v *= inv);
+        }
+        // v ← v − X L⁻¹Gᵀv for 𝐬 and 𝐬ₑ.
+        for v in [&mut y.s, &mut y.se] {
+            let mut gv = SVector::<f64, NU>::zeros();
+            d.gt_mul(v, &mut gv);
+            for j in 0..r {
+                let mut a = gv[j];
+                for i in 0..j {
+                    a -= w.chol[(j, i)] * gv[i];
+                }
+                gv[j] = a / w.chol[(j, j)];
+                axpy(
+                    v.as_mut_slice(),
+                    -gv[j],
+                    &w.xt.as_slice()[j * NX..(j + 1) * NX],
+                );
+            }
+        }
+        // S ← S − XXᵀ (each entry the same sum as its mirror: symmetric).
+        for (c, col) in y.s_mat.as_mut_slice().chunks_exact_mut(NX).enumerate() {
+            for xj in w.xt.as_slice()[..r * NX].chunks_exact(NX) {
+                axpy(col, -xj[c], xj);
+            }
+        }
+    }
+    y.s0 -= tau * (h - 0.5 * tau * g.dot(&(y.s_mat * g)));
+    true
+}
+
+/// The Cholesky factorisation `M = LLᵀ` of the leading `r × r` block of `m` (lower triangle
+/// read, `L` written over it); `false` unless positive definite.
+fn cholesky_lower<const N: usize>(m: &mut SMatrix<f64, N, N>, r: usize) -> bool {
+    for j in 0..r {
+        let mut djj = m[(j, j)];
+        for k in 0..j {
+            djj -= m[(j, k)] * m[(j, k)];
+        }
+        if !(djj > 0.0 && djj.is_finite()) {
+            return false;
+        }
+        let ljj = djj.sqrt();
+        m[(j, j)] = ljj;
+        let inv = 1.0 / ljj;
+        for i in j + 1..r {
+            let mut v = m[(i, j)];
+            for k in 0..j {
+                v -= m[(i, k)] * m[(j, k)];
+            }
+            m[(i, j)] = v * inv;
+        }
+    }
+    true
+}
+
+/// The control step by the dense solve with `Y = I + τSE` (`𝐬` already shifted by `−τSb_r`;
+/// `g` and `h` from the step's start).
+fn dense_control_step<const NX: usize, const NU: usize>(
+    d: &ReducedLq<NX, NU>,
+    tau: f64,
+    y: &mut RiccatiState<NX>,
+    g: SVector<f64, NX>,
+    h: f64,
+) -> bool {
     let mut yk = SMatrix::<f64, NX, NX>::zeros();
-    y.s_mat.mul_to(&d.e, &mut yk);
+    y.s_mat.mul_to(&d.e_dense(), &mut yk);
     yk *= tau;
     for i in 0..NX {
         yk[(i, i)] += 1.0;
     }
-    y.s.gemv(-tau, &y.s_mat, &d.br, 1.0);
     let RiccatiState { s_mat, s, se, .. } = y;
     if !solve_in_place(&mut yk, s_mat, s, se) {
         return false;
@@ -357,24 +720,24 @@ fn two_columns<const N: usize>(
 }
 
 /// One discrete step backward over the segment `[t0, t1]` (`h = t1 − t0`) with the reduced
-/// data `d0` at `t0` and `d1` at `t1`; `mid` receives their midpoint.
+/// data `d0` at `t0` and `d1` at `t1` (module docs): half a control step with `d1`, the linear
+/// part, half a control step with `d0`.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn discrete_step<const NX: usize>(
-    d0: &ReducedLq<NX>,
-    d1: &ReducedLq<NX>,
-    mid: &mut ReducedLq<NX>,
+pub(crate) fn discrete_step<const NX: usize, const NU: usize>(
+    d0: &ReducedLq<NX, NU>,
+    d1: &ReducedLq<NX, NU>,
     h: f64,
     y: &mut RiccatiState<NX>,
-    f0: &mut RiccatiState<NX>,
-    f1: &mut RiccatiState<NX>,
-    y1: &mut RiccatiState<NX>,
+    lin: &mut LinearScratch<NX, NU>,
+    control: &mut ControlScratch<NX, NU>,
 ) -> bool {
-    mid.midpoint(d0, d1);
-    linear_step(d1, mid, 0.5 * h, y, f0, f1, y1);
-    if !control_step(mid, h, y) {
+    if !control_step(d1, 0.5 * h, y, control) {
         return false;
     }
-    linear_step(mid, d0, 0.5 * h, y, f0, f1, y1);
+    linear_step(d0, d1, h, y, lin);
+    if !control_step(d0, 0.5 * h, y, control) {
+        return false;
+    }
     symmetrize(&mut y.s_mat);
     true
 }
@@ -388,7 +751,7 @@ pub(crate) fn backward_range<Sys, const NX: usize, const NU: usize>(
     traj: &Trajectory<NX, NU>,
     proj: &[ProjectedLq<NX, NU>],
     value: &mut [RiccatiState<NX>],
-    scratch: &mut DiscreteScratch<NX>,
+    scratch: &mut DiscreteScratch<NX, NU>,
     term: &mut TerminalQuadratic<NX>,
     lo: usize,
     hi: usize,
@@ -407,10 +770,8 @@ where
     let DiscreteScratch {
         lo: d0,
         hi: d1,
-        mid,
-        f0,
-        f1,
-        y1,
+        linear,
+        control,
     } = scratch;
     // `d1` holds the data of point `k` when the step from `k` starts (computed once a point).
     let mut have_hi = false;
@@ -430,13 +791,13 @@ where
                 d1.assign(&proj[k]);
             }
             d0.assign(&proj[k - 1]);
-            if !discrete_step(d0, d1, mid, h, y, f0, f1, y1) {
+            if !discrete_step(d0, d1, h, y, linear, control) {
                 return Err(non_finite_value(traj, proj, times[k - 1]));
             }
             std::mem::swap(d0, d1);
             have_hi = true;
             stats.accepted += 1;
-            stats.evaluations += 4;
+            stats.evaluations += 2;
         }
         if !y.is_finite() {
             return Err(non_finite_value(traj, proj, times[k - 1]));
@@ -481,6 +842,73 @@ mod tests {
             d.assign(&p);
             reduced_rhs(&d, &y, &mut b);
             assert!(max_rel(&b, &a) < 1e-11, "seed {seed}: {}", max_rel(&b, &a));
+        }
+    }
+
+    #[test]
+    fn the_factor_of_w_has_one_column_per_free_input_and_reproduces_w() {
+        let mut rng = Rng(3);
+        for nc in 0..4 {
+            let lq = random_point::<6, 4>(&mut rng, nc);
+            let mut p = ProjectedLq::<6, 4>::default();
+            p.project(&lq, 0.0).unwrap();
+            let mut z = SMatrix::<f64, 4, 4>::zeros();
+            let r = low_rank_factor(&p.w, &mut z);
+            assert_eq!(r, 4 - nc);
+            let zr = z.columns(0, r);
+            let err = (zr * zr.transpose() - p.w).amax() / p.w.amax();
+            assert!(err < 1e-13, "nc {nc}: ZZᵀ − W = {err:e}");
+            // E = GGᵀ = BWBᵀ.
+            let mut d = ReducedLq::default();
+            d.assign(&p);
+            let e = p.b * p.w * p.b.transpose();
+            let err = (d.e_dense() - e).amax() / e.amax().max(1.0);
+            assert!(err < 1e-13, "nc {nc}: GGᵀ − BWBᵀ = {err:e}");
+        }
+        // No free direction: W = 0.
+        let mut z = SMatrix::<f64, 4, 4>::zeros();
+        assert_eq!(low_rank_factor(&SMatrix::<f64, 4, 4>::zeros(), &mut z), 0);
+    }
+
+    #[test]
+    fn the_low_rank_control_step_equals_the_dense_solve() {
+        let mut rng = Rng(7);
+        let mut scratch = ControlScratch::<6, 4>::default();
+        for seed in 0..12 {
+            let lq = random_point::<6, 4>(&mut rng, seed % 4);
+            let mut p = ProjectedLq::<6, 4>::default();
+            p.project(&lq, 0.0).unwrap();
+            let mut d = ReducedLq::default();
+            d.assign(&p);
+            let mut y = random_state::<6>(&mut rng);
+            if seed >= 8 {
+                // An indefinite S where I/τ + GᵀSG is not positive definite: the dense path.
+                y.s_mat = -y.s_mat * 100.0;
+            }
+            let tau = 0.05 + 0.1 * rng.next().abs();
+            let gr = d.g.columns(0, d.rank);
+            let m =
+                gr.transpose() * y.s_mat * gr + nalgebra::DMatrix::identity(d.rank, d.rank) / tau;
+            assert_eq!(
+                m.cholesky().is_none(),
+                seed >= 8 && d.rank > 0,
+                "seed {seed}"
+            );
+            let mut dense = y.clone();
+            let sigma = dense.s + dense.se;
+            let g = d.e_dense() * sigma + d.br;
+            let h = d.half_rwr + d.br.dot(&sigma) + 0.5 * sigma.dot(&(d.e_dense() * sigma));
+            dense.s.gemv(-tau, &y.s_mat, &d.br, 1.0);
+            let dense_ok = dense_control_step(&d, tau, &mut dense, g, h);
+            let low_ok = control_step(&d, tau, &mut y, &mut scratch);
+            assert_eq!(low_ok, dense_ok, "seed {seed}");
+            if dense_ok {
+                assert!(
+                    max_rel(&y, &dense) < 1e-10,
+                    "seed {seed}: {}",
+                    max_rel(&y, &dense)
+                );
+            }
         }
     }
 
@@ -547,12 +975,10 @@ mod tests {
             let DiscreteScratch {
                 lo,
                 hi,
-                mid,
-                f0,
-                f1,
-                y1,
+                linear,
+                control,
             } = &mut s;
-            assert!(discrete_step(lo, hi, mid, h, &mut y, f0, f1, y1));
+            assert!(discrete_step(lo, hi, h, &mut y, linear, control));
         }
         max_rel(&y, &y_ref)
     }
@@ -568,7 +994,11 @@ mod tests {
                 // Second order: the error drops ~4× per halving (≥ 3× allowed).
                 assert!(w[1] < w[0] / 3.0, "seed {seed}: errors {errors:?}");
             }
-            assert!(errors[3] < 1e-4, "seed {seed}: errors {errors:?}");
+            // The largest error is in S, whose Heun step over the whole segment has four
+            // times the local error of two half steps: 3.1e-5, 1.1e-4, 4.2e-5 at n = 32 for
+            // the three seeds, where the midpoint splitting this step replaced (four
+            // products ÂᵀS a segment instead of two) measured 2.5e-5, 2.3e-5, 7.3e-6.
+            assert!(errors[3] < 2e-4, "seed {seed}: errors {errors:?}");
         }
     }
 

@@ -52,7 +52,7 @@ pub(crate) struct Partition<const NX: usize, const NU: usize> {
     pub ms: f64,
     error: Option<SolverError>,
     /// The discrete pass's scratch (boxed: six `NX × NX` matrices).
-    pub discrete: Box<DiscreteScratch<NX>>,
+    pub discrete: Box<DiscreteScratch<NX, NU>>,
 }
 
 impl<const NX: usize, const NU: usize> Partition<NX, NU> {
