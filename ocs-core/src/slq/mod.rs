@@ -1473,6 +1473,8 @@ where
     Sys: SwitchedSystem<NX, NU>,
 {
     let barrier = settings.inequality.barrier();
+    // The discrete backward pass and its controller update work with W = ZZᵀ.
+    let low_rank = settings.backward_form == BackwardForm::Discrete;
     {
         lq.par_iter_mut()
             .zip(proj.par_iter_mut())
@@ -1514,6 +1516,12 @@ where
                     }
                 } else {
                     pj.project(lq, rho).map_err(failure)?;
+                }
+                if low_rank {
+                    pj.factor_w();
+                    if *pinned > 0 {
+                        pj_free.factor_w();
+                    }
                 }
                 if operating {
                     // The operating nominal stands still: dx̄/dt = 0, so the bias is f itself.

@@ -64,6 +64,14 @@ pub struct ProjectedLq<const NX: usize, const NU: usize> {
     pub ere: f64,
     /// Dynamics bias `d = f(x̄, ū) − dx̄/dt` (zero along a rollout).
     pub bias: SVector<f64, NX>,
+    /// `Z` with `W = ZZᵀ` in its first `r` columns, where `w_rank = Some(r)`
+    /// ([`ProjectedLq::factor_w`]).
+    pub w_factor: SMatrix<f64, NU, NU>,
+    /// `G = BZ` in its first `r` columns.
+    pub bz: SMatrix<f64, NX, NU>,
+    /// The rank `r` of `W` (free input directions) once factorised; `None` after every
+    /// projection and interpolation.
+    pub w_rank: Option<usize>,
 }
 
 impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
@@ -118,6 +126,9 @@ impl<const NX: usize, const NU: usize> Default for ProjectedLq<NX, NU> {
             cre: SVector::zeros(),
             ere: 0.0,
             bias: SVector::zeros(),
+            w_factor: SMatrix::zeros(),
+            bz: SMatrix::zeros(),
+            w_rank: None,
         }
     }
 }
@@ -152,6 +163,7 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
     /// data (`riccati/structured.rs`): the same numbers as [`ProjectedLq::project_dense`],
     /// ~3.7× faster on a HyQ point.
     pub fn project(&mut self, lq: &LqPoint<NX, NU>, rho: f64) -> Result<(), ProjectionFailure> {
+        self.w_rank = None;
         let eq = &lq.state_input_eq;
         if structured::is_diagonal(&lq.cost.duu)
             && eq.count <= NU
@@ -174,6 +186,7 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
         let r_mat = (cost.duu + cost.duu.transpose()) * 0.5;
         let chol = r_mat.cholesky().ok_or(ProjectionFailure::InputCost)?;
         let r_inv = chol.inverse();
+        self.w_rank = None;
         let a = &lq.flow.a;
         let b = &lq.flow.b;
         let p = &cost.dxu;
@@ -264,7 +277,113 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
         self.cre = a.cre * v + b.cre * w;
         self.ere = a.ere * v + b.ere * w;
         self.bias = a.bias * v + b.bias * w;
+        self.w_rank = None;
     }
+
+    /// Factorises `W = ZZᵀ` ([`low_rank_factor`]) and forms `G = BZ`, for the low-rank forms
+    /// of the discrete backward pass and of [`ControllerUpdate::compute`].
+    pub fn factor_w(&mut self) {
+        let r = factor_and_map(&self.w, &self.b, &mut self.w_factor, &mut self.bz);
+        self.w_rank = Some(r);
+    }
+}
+
+/// `Z` of `W = ZZᵀ` ([`low_rank_factor`]) and `G = BZ` in the first `r` columns of `z` and
+/// `g`; returns `r`. `G` is summed over the nonzeros of `Z` (HyQ: most of each column).
+pub(crate) fn factor_and_map<const NX: usize, const NU: usize>(
+    w: &SMatrix<f64, NU, NU>,
+    b: &SMatrix<f64, NX, NU>,
+    z: &mut SMatrix<f64, NU, NU>,
+    g: &mut SMatrix<f64, NX, NU>,
+) -> usize {
+    let r = low_rank_factor(w, z);
+    for c in 0..r {
+        let gc = &mut g.as_mut_slice()[c * NX..(c + 1) * NX];
+        gc.fill(0.0);
+        for (k, &zk) in z.column(c).iter().enumerate() {
+            if zk != 0.0 {
+                axpy(gc, zk, &b.as_slice()[k * NX..(k + 1) * NX]);
+            }
+        }
+    }
+    r
+}
+
+/// Diagonal left in the pivoted Cholesky factorisation of `W`, relative to its largest
+/// diagonal entry, below which the remaining directions count as constrained (rounding).
+const FACTOR_TOLERANCE: f64 = 1e-12;
+
+/// A factor `Z` of the symmetric positive semi-definite `w` (`W = ZZᵀ` to rounding) in the
+/// first `r` columns of `z`, by Cholesky factorisation with diagonal pivoting that stops where
+/// the remaining diagonal falls below [`FACTOR_TOLERANCE`] of the largest; returns `r`, the
+/// number of free input directions (HyQ in a trot: 10 of 24). Left-looking:
+/// `z_k = (W e_p − Σ_{j<k} z_j z_j[p]) / √d_p` for the pivot `p` of largest remaining
+/// diagonal `d`, then `d_i −= z_k[i]²`.
+pub(crate) fn low_rank_factor<const N: usize>(
+    w: &SMatrix<f64, N, N>,
+    z: &mut SMatrix<f64, N, N>,
+) -> usize {
+    let mut d: [f64; N] = std::array::from_fn(|i| w[(i, i)]);
+    let largest = d.iter().fold(0.0f64, |m, &v| m.max(v));
+    if !(largest > 0.0 && largest.is_finite()) {
+        return 0;
+    }
+    let floor = FACTOR_TOLERANCE * largest;
+    let mut used = [false; N];
+    for k in 0..N {
+        let (mut p, mut best) = (N, floor);
+        for (i, (&di, &u)) in d.iter().zip(&used).enumerate() {
+            if !u && di > best {
+                (p, best) = (i, di);
+            }
+        }
+        if p == N {
+            return k;
+        }
+        used[p] = true;
+        let inv = 1.0 / best.sqrt();
+        let (done, rest) = z.as_mut_slice().split_at_mut(k * N);
+        let col = &mut rest[..N];
+        col.copy_from_slice(&w.as_slice()[p * N..(p + 1) * N]);
+        for zj in done.chunks_exact(N) {
+            axpy(col, -zj[p], zj);
+        }
+        for (i, v) in col.iter_mut().enumerate() {
+            // Pivoted rows are eliminated: exact zeros, so that G = BZ skips them.
+            *v = if used[i] && i != p { 0.0 } else { *v * inv };
+        }
+        for (di, v) in d.iter_mut().zip(col.iter()) {
+            *di -= v * v;
+        }
+    }
+    N
+}
+
+/// `y ← y + a x` (equal lengths).
+#[inline]
+pub(crate) fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += a * x;
+    }
+}
+
+/// `xᵀy` (equal lengths), four accumulators so that it vectorises.
+#[inline]
+pub(crate) fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
+    let tail: f64 = xc
+        .remainder()
+        .iter()
+        .zip(yc.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    for (a, b) in xc.zip(yc) {
+        for l in 0..4 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 /// The state of the Riccati-like equations: the value function's coefficients at one time.
@@ -398,6 +517,10 @@ impl<const NX: usize, const NU: usize> ControllerUpdate<NX, NU> {
     /// Lines 31–32 of Algorithm 1 from the projected data and value function of one point.
     #[inline]
     pub fn compute(&mut self, p: &ProjectedLq<NX, NU>, v: &RiccatiState<NX>) {
+        if let Some(r) = p.w_rank {
+            self.compute_low_rank(p, v, r);
+            return;
+        }
         // (WM)ᵀ = MᵀW since W is symmetric; W M is the same product the Riccati takes. Bᵀ S
         // as a transpose and a plain product: nalgebra's `tr_mul` takes a dot product per
         // entry, ~1.7× slower at 24 × 24.
@@ -405,6 +528,50 @@ impl<const NX: usize, const NU: usize> ControllerUpdate<NX, NU> {
         self.gain = -(p.w * m_mat) - p.c;
         self.l = -(p.w * (p.r + p.b.tr_mul(&v.s)));
         self.le = -(p.w * p.b.tr_mul(&v.se)) - p.e;
+    }
+
+    /// [`ControllerUpdate::compute`] with `W = ZZᵀ` (`r` columns) and `G = BZ`:
+    /// `L = −Z(GᵀS + ZᵀPᵀ) − C̃`, `l = −Z(Zᵀ𝐫 + Gᵀ𝐬)`, `lₑ = −ZGᵀ𝐬ₑ − ẽ`, about `2 NX NU r`
+    /// multiplications against `2 NX NU²` for the dense products.
+    fn compute_low_rank(&mut self, p: &ProjectedLq<NX, NU>, v: &RiccatiState<NX>, r: usize) {
+        let z = p.w_factor.as_slice();
+        let g = p.bz.as_slice();
+        let cross = !p.pt.iter().all(|&x| x == 0.0);
+        // K = GᵀS + ZᵀPᵀ (r × NX), by rows: row c of GᵀS is g_cᵀS, entry j the dot with
+        // column j of S.
+        let mut k = SMatrix::<f64, NU, NX>::zeros();
+        let s = v.s_mat.as_slice();
+        for c in 0..r {
+            let gc = &g[c * NX..(c + 1) * NX];
+            let zc = &z[c * NU..(c + 1) * NU];
+            for j in 0..NX {
+                let mut kj = dot(gc, &s[j * NX..(j + 1) * NX]);
+                if cross {
+                    kj += dot(zc, &p.pt.as_slice()[j * NU..(j + 1) * NU]);
+                }
+                k[(c, j)] = kj;
+            }
+        }
+        // L = −ZK − C̃, column by column.
+        for j in 0..NX {
+            let col = &mut self.gain.as_mut_slice()[j * NU..(j + 1) * NU];
+            for (y, c) in col.iter_mut().zip(&p.c.as_slice()[j * NU..(j + 1) * NU]) {
+                *y = -c;
+            }
+            for c in 0..r {
+                axpy(col, -k[(c, j)], &z[c * NU..(c + 1) * NU]);
+            }
+        }
+        self.l.fill(0.0);
+        self.le.copy_from(&p.e);
+        self.le.neg_mut();
+        for c in 0..r {
+            let gc = &g[c * NX..(c + 1) * NX];
+            let zc = &z[c * NU..(c + 1) * NU];
+            let a = dot(zc, p.r.as_slice()) + dot(gc, v.s.as_slice());
+            axpy(self.l.as_mut_slice(), -a, zc);
+            axpy(self.le.as_mut_slice(), -dot(gc, v.se.as_slice()), zc);
+        }
     }
 
     /// `ū + lₑ` at the nominal point `(x̄, ū)`: the policy of the step is then
@@ -692,5 +859,49 @@ pub(crate) mod tests {
             rhs_matches_dense::<24, 24>(14, 50 + seed, seed % 2 == 1);
         }
         rhs_matches_dense::<24, 24>(0, 99, true);
+    }
+
+    fn low_rank_update_matches_dense<const NX: usize, const NU: usize>(nc: usize, seed: u64) {
+        let mut rng = Rng(seed);
+        let lq = random_point::<NX, NU>(&mut rng, nc);
+        let mut p = ProjectedLq::<NX, NU>::default();
+        p.project(&lq, 0.0).unwrap();
+        let v = random_state::<NX>(&mut rng);
+        let mut dense = ControllerUpdate::default();
+        dense.compute(&p, &v);
+        p.factor_w();
+        assert_eq!(p.w_rank, Some(NU - nc));
+        let mut low = ControllerUpdate::default();
+        low.compute(&p, &v);
+        let rel = |a: &[f64], b: &[f64]| {
+            let scale = b.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+            a.iter()
+                .zip(b)
+                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+                / scale
+        };
+        for (what, a, b) in [
+            ("gain", low.gain.as_slice(), dense.gain.as_slice()),
+            ("l", low.l.as_slice(), dense.l.as_slice()),
+            ("le", low.le.as_slice(), dense.le.as_slice()),
+        ] {
+            assert!(
+                rel(a, b) < 1e-11,
+                "{what}, nc {nc}, seed {seed}: {:e}",
+                rel(a, b)
+            );
+        }
+        // A new projection drops the factor: the dense path again.
+        p.project(&lq, 0.0).unwrap();
+        assert_eq!(p.w_rank, None);
+    }
+
+    #[test]
+    fn the_low_rank_controller_update_equals_the_dense_one() {
+        for seed in 0..8 {
+            // random_point has a cross term P ≠ 0.
+            low_rank_update_matches_dense::<6, 4>(seed as usize % 4, seed);
+            low_rank_update_matches_dense::<24, 24>(14, 30 + seed);
+        }
     }
 }

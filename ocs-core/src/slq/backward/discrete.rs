@@ -53,14 +53,12 @@
 use super::{non_finite_value, Charges};
 use crate::integrate::{IntegrationStats, OdeState};
 use crate::problem::{SwitchedSystem, TerminalQuadratic};
-use crate::slq::riccati::{ProjectedLq, RiccatiState};
+#[cfg(test)]
+use crate::slq::riccati::low_rank_factor;
+use crate::slq::riccati::{axpy, dot, factor_and_map, ProjectedLq, RiccatiState};
 use crate::slq::SolverError;
 use crate::trajectory::Trajectory;
 use nalgebra::{SMatrix, SVector};
-
-/// Diagonal left in the pivoted Cholesky factorisation of `W`, relative to its largest
-/// diagonal entry, below which the remaining directions count as constrained (rounding).
-const FACTOR_TOLERANCE: f64 = 1e-12;
 
 /// The reduced data of one point (module docs).
 #[derive(Clone, Debug, PartialEq)]
@@ -104,17 +102,12 @@ impl<const NX: usize, const NU: usize> Default for ReducedLq<NX, NU> {
 impl<const NX: usize, const NU: usize> ReducedLq<NX, NU> {
     /// From the projected data of a point.
     pub fn assign(&mut self, p: &ProjectedLq<NX, NU>) {
-        let mut z = SMatrix::<f64, NU, NU>::zeros();
-        self.rank = low_rank_factor(&p.w, &mut z);
-        // G = BZ, column by column, skipping the zeros of Z (HyQ: most of each column).
-        for c in 0..self.rank {
-            let g = &mut self.g.as_mut_slice()[c * NX..(c + 1) * NX];
-            g.fill(0.0);
-            for (k, &zk) in z.column(c).iter().enumerate() {
-                if zk != 0.0 {
-                    axpy(g, zk, &p.b.as_slice()[k * NX..(k + 1) * NX]);
-                }
-            }
+        if let Some(r) = p.w_rank {
+            self.rank = r;
+            self.g.as_mut_slice()[..r * NX].copy_from_slice(&p.bz.as_slice()[..r * NX]);
+        } else {
+            let mut z = SMatrix::<f64, NU, NU>::zeros();
+            self.rank = factor_and_map(&p.w, &p.b, &mut z, &mut self.g);
         }
         self.br = p.b * (p.w * p.r);
         p.b.mul_to(&p.e, &mut self.be);
@@ -186,76 +179,6 @@ impl<const NX: usize, const NU: usize> ReducedLq<NX, NU> {
         }
         e
     }
-}
-
-/// A factor `Z` of the symmetric positive semi-definite `w` (`W = ZZᵀ` to rounding) in the
-/// first `r` columns of `z`, by Cholesky factorisation with diagonal pivoting that stops where
-/// the remaining diagonal falls below [`FACTOR_TOLERANCE`] of the largest; returns `r`, the
-/// number of free input directions (HyQ in a trot: 10 of 24). Left-looking:
-/// `z_k = (W e_p − Σ_{j<k} z_j z_j[p]) / √d_p` for the pivot `p` of largest remaining
-/// diagonal `d`, then `d_i −= z_k[i]²`.
-fn low_rank_factor<const N: usize>(w: &SMatrix<f64, N, N>, z: &mut SMatrix<f64, N, N>) -> usize {
-    let mut d: [f64; N] = std::array::from_fn(|i| w[(i, i)]);
-    let largest = d.iter().fold(0.0f64, |m, &v| m.max(v));
-    if !(largest > 0.0 && largest.is_finite()) {
-        return 0;
-    }
-    let floor = FACTOR_TOLERANCE * largest;
-    let mut used = [false; N];
-    for k in 0..N {
-        let (mut p, mut best) = (N, floor);
-        for (i, (&di, &u)) in d.iter().zip(&used).enumerate() {
-            if !u && di > best {
-                (p, best) = (i, di);
-            }
-        }
-        if p == N {
-            return k;
-        }
-        used[p] = true;
-        let inv = 1.0 / best.sqrt();
-        let (done, rest) = z.as_mut_slice().split_at_mut(k * N);
-        let col = &mut rest[..N];
-        col.copy_from_slice(&w.as_slice()[p * N..(p + 1) * N]);
-        for zj in done.chunks_exact(N) {
-            axpy(col, -zj[p], zj);
-        }
-        for (i, v) in col.iter_mut().enumerate() {
-            // Pivoted rows are eliminated: exact zeros, so that G = BZ skips them.
-            *v = if used[i] && i != p { 0.0 } else { *v * inv };
-        }
-        for (di, v) in d.iter_mut().zip(col.iter()) {
-            *di -= v * v;
-        }
-    }
-    N
-}
-
-/// `y ← y + a x` (equal lengths).
-#[inline]
-fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
-    for (y, x) in y.iter_mut().zip(x) {
-        *y += a * x;
-    }
-}
-
-/// `xᵀy` (equal lengths), four accumulators so that it vectorises.
-#[inline]
-fn dot(x: &[f64], y: &[f64]) -> f64 {
-    let mut acc = [0.0; 4];
-    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
-    let tail: f64 = xc
-        .remainder()
-        .iter()
-        .zip(yc.remainder())
-        .map(|(a, b)| a * b)
-        .sum();
-    for (a, b) in xc.zip(yc) {
-        for l in 0..4 {
-            acc[l] += a[l] * b[l];
-        }
-    }
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 /// Whether every entry is ±0 (a NaN is not), branch-free so that it vectorises.
