@@ -316,7 +316,8 @@ const FACTOR_TOLERANCE: f64 = 1e-12;
 /// A factor `Z` of the symmetric positive semi-definite `w` (`W = ZZᵀ` to rounding) in the
 /// first `r` columns of `z`, by Cholesky factorisation with diagonal pivoting that stops where
 /// the remaining diagonal falls below [`FACTOR_TOLERANCE`] of the largest; returns `r`, the
-/// number of free input directions (HyQ in a trot: 10 of 24). Left-looking:
+/// number of free input directions (HyQ in a trot: 10 of 24). A non-finite diagonal gives one
+/// NaN column. Left-looking:
 /// `z_k = (W e_p − Σ_{j<k} z_j z_j[p]) / √d_p` for the pivot `p` of largest remaining
 /// diagonal `d`, then `d_i −= z_k[i]²`.
 pub(crate) fn low_rank_factor<const N: usize>(
@@ -324,8 +325,14 @@ pub(crate) fn low_rank_factor<const N: usize>(
     z: &mut SMatrix<f64, N, N>,
 ) -> usize {
     let mut d: [f64; N] = std::array::from_fn(|i| w[(i, i)]);
+    if !d.iter().all(|v| v.is_finite()) {
+        // Never drop a non-finite direction silently: a NaN factor makes the backward pass
+        // report a non-finite value function.
+        z.column_mut(0).fill(f64::NAN);
+        return 1;
+    }
     let largest = d.iter().fold(0.0f64, |m, &v| m.max(v));
-    if !(largest > 0.0 && largest.is_finite()) {
+    if largest <= 0.0 {
         return 0;
     }
     let floor = FACTOR_TOLERANCE * largest;

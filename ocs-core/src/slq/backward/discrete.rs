@@ -791,6 +791,11 @@ mod tests {
         // No free direction: W = 0.
         let mut z = SMatrix::<f64, 4, 4>::zeros();
         assert_eq!(low_rank_factor(&SMatrix::<f64, 4, 4>::zeros(), &mut z), 0);
+        // A NaN on the diagonal is not dropped but poisons the factor.
+        let mut w = SMatrix::<f64, 4, 4>::identity();
+        w[(2, 2)] = f64::NAN;
+        assert_eq!(low_rank_factor(&w, &mut z), 1);
+        assert!(z[(0, 0)].is_nan());
     }
 
     #[test]
