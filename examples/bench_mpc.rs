@@ -11,7 +11,7 @@
 //! One thread runs SLQ, more run FastSLQ (as in the paper). The other MPC settings are the
 //! defaults (`ocs-mpc/data/hyq_mpc.toml`) or `--config`'s; `--form` and `--max-rollouts` set
 //! the solver's backward-pass form and line-search cap (`MpcSettings::backward_form`,
-//! `slq.line_search.max_rollouts`, issue 10's two speed options).
+//! `MpcSettings::line_search_max_rollouts`, issue 10's two speed options).
 //!
 //! Printed:
 //! - **Table I**: MPC frequency (`1000 / solve_ms` per call, mean ± std), rows = modes ahead,
@@ -250,16 +250,14 @@ fn main() -> Result<(), Box<dyn Error>> {
         };
     }
     if let Some(k) = args.max_rollouts {
-        base.mpc.slq.line_search.max_rollouts = (k > 0).then_some(k);
+        base.mpc.line_search_max_rollouts = k;
     }
     base.validate()?;
     let (cpu, cores) = machine();
-    let cap = base
-        .mpc
-        .slq
-        .line_search
-        .max_rollouts
-        .map_or("none".to_string(), |k| k.to_string());
+    let cap = match base.mpc.line_search_max_rollouts {
+        0 => "none".to_string(),
+        k => k.to_string(),
+    };
     ocs::outln!(
         "bench_mpc: HyQ trot in place, closed loop, simulated clock ({:.0} Hz calls), {} timed calls per configuration, backward form {:?}, line-search cap {cap}\nmachine: {cpu}, {cores} cores",
         base.mpc.mpc_rate_hz,

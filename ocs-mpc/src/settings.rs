@@ -118,6 +118,16 @@ pub struct MpcSettings {
     /// α = 1 alone and halves it only when it fails, instead of always paying for the
     /// α = ½ candidate beside it (2.07 → 1.05 rollouts per HyQ call).
     pub line_search_batch: usize,
+    /// Line-search rollouts per iteration at most (`slq.line_search.max_rollouts`, which this
+    /// overrides); 0 = no cap. Default 4 (α = 1, ½, ¼, ⅛ on one thread; two batches of two
+    /// on two): a call then costs a bounded number of rollouts. Measured on the HyQ trot in
+    /// place (`bench_mpc --iterations 600`): the calls that take no step ran ~10 rollouts
+    /// each before giving up, and with the cap the rollouts per call drop 1.39 → 1.14 (SLQ, 2
+    /// modes ahead) and 2.79 → 2.26 (FastSLQ, 2 threads), the p99 call 19 → 15 ms; the same
+    /// calls take α = 1 and the same 21 take no step. With 4 modes ahead 8 calls of 600 that
+    /// found a step after the fourth rollout take none instead (9 → 17); the closed loop is
+    /// unchanged (|roll| ≤ 0.11°, |pitch| ≤ 0.17°, no fall).
+    pub line_search_max_rollouts: usize,
     /// Weight `w` of the state-input constraint ISE in the line-search merit
     /// `cost + w · ISE(g₁)` of the MPC's solver. Overrides `slq.constraint_merit_weight`.
     /// Default 1e4 (the solver's own default is 100). Why larger here: each call's nominal is
@@ -141,8 +151,8 @@ pub struct MpcSettings {
     pub terminal: TerminalSettings,
     /// The remaining solver settings. `max_iterations`, `backward_pass`, `threads`,
     /// `forward.max_step`, `forward.abs_tol`, `forward.rel_tol`, `line_search.batch`,
-    /// `constraint_merit_weight` and `backward_form` are overridden by the fields
-    /// above.
+    /// `line_search.max_rollouts`, `constraint_merit_weight` and `backward_form` are
+    /// overridden by the fields above.
     pub slq: SlqSettings,
 }
 
@@ -163,6 +173,7 @@ impl Default for MpcSettings {
             forward_abs_tol: 1e-5,
             forward_rel_tol: 1e-3,
             line_search_batch: 0,
+            line_search_max_rollouts: 4,
             constraint_merit_weight: 1e4,
             backward_form: BackwardForm::Discrete,
             terminal: TerminalSettings::default(),
@@ -311,6 +322,8 @@ impl MpcSettings {
             .min(64),
             b => b,
         };
+        s.line_search.max_rollouts =
+            (self.line_search_max_rollouts > 0).then_some(self.line_search_max_rollouts);
         s.constraint_merit_weight = self.constraint_merit_weight;
         s.backward_form = self.backward_form;
         if self.deadline_s.is_some() {
@@ -524,6 +537,16 @@ mod tests {
             ..s.clone()
         };
         assert_eq!(batch.solver_settings(false).line_search.batch, 5);
+        // Four rollouts per iteration at most unless set; 0 = no cap.
+        assert_eq!(warm.line_search.max_rollouts, Some(4));
+        let uncapped = MpcSettings {
+            line_search_max_rollouts: 0,
+            ..s.clone()
+        };
+        assert_eq!(
+            uncapped.solver_settings(false).line_search.max_rollouts,
+            None
+        );
         assert!(MpcSettings {
             line_search_batch: 65,
             ..s.clone()
