@@ -674,14 +674,17 @@ where
     let mut changed = false;
     for _ in 0..passes {
         let n = sys.inequality(mode, t, x, u, h)?;
-        if h.iter().take(n).any(|v| v.is_nan()) {
+        // On the slice: nalgebra's element iterator does not vectorise, and these two scans
+        // run at every rollout stage.
+        let values = &h.as_slice()[..n.min(h.len())];
+        if values.iter().any(|v| v.is_nan()) {
             return Err(ModelError::NonFinite {
                 function: "inequality",
                 t,
                 mode,
             });
         }
-        if h.iter().take(n).all(|&v| v >= 0.0) {
+        if values.iter().all(|&v| v >= 0.0) {
             break;
         }
         sys.inequality_linear(mode, t, x, u, lin)?;
