@@ -13,6 +13,7 @@ use crate::trajectory::{
     lerp, locate, project_onto_inequalities, FinalValue, Policy, ProjectionBuffers, Trajectory,
 };
 use nalgebra::SVector;
+use std::cell::Cell;
 
 /// State and running quadratures of a rollout.
 #[derive(Clone, Debug, PartialEq)]
@@ -182,6 +183,30 @@ pub(crate) struct Rollout<const NX: usize, const NU: usize> {
     scratch: Vec<f64>,
     /// Junction evaluations (boxed: a few state-sized matrices).
     junction: Box<JunctionScratch<NX, NU>>,
+    /// Grid points of the current segment whose input is still to be evaluated.
+    pending: Vec<usize>,
+}
+
+/// One evaluation of the control law inside the right side, with where it was made.
+#[derive(Clone, Copy)]
+struct StageInput<const NX: usize, const NU: usize> {
+    t: f64,
+    left: bool,
+    x: SVector<f64, NX>,
+    u: SVector<f64, NU>,
+    projected: bool,
+}
+
+impl<const NX: usize, const NU: usize> Default for StageInput<NX, NU> {
+    fn default() -> Self {
+        Self {
+            t: f64::NAN,
+            left: false,
+            x: SVector::zeros(),
+            u: SVector::zeros(),
+            projected: false,
+        }
+    }
 }
 
 impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
@@ -199,6 +224,7 @@ impl<const NX: usize, const NU: usize> Rollout<NX, NU> {
             buffers: ProjectionBuffers::with_capacity::<NX, NU>(inequality_capacity),
             scratch: vec![0.0; inequality_capacity.max(NX)],
             junction: Box::default(),
+            pending: Vec::with_capacity(8),
         }
     }
 }
@@ -363,6 +389,7 @@ where
         scratch,
         merit_bound,
         junction,
+        pending,
     } = ro;
     projected.clear();
     segment_starts.clear();
@@ -383,19 +410,33 @@ where
     let mut g1 = SVector::<f64, NU>::zeros();
     let mut g2 = SVector::<f64, NX>::zeros();
     let mut terminal = 0.0;
+    // The right side's last input, for the recorded points: the adaptive integrator's last
+    // stage of an accepted step (FSAL) is the step's end point, so its input is the one the
+    // grid records there (reused only when time, state and side match bit for bit).
+    let last_input = Cell::new(StageInput::<NX, NU>::default());
     for seg in 0..horizon.segments() {
         let (a, b, switch_at_end, mode) = horizon.segment(seg);
         let first = traj.len();
         segment_starts.push(first);
         traj.push(a, y.x, SVector::zeros(), mode, false);
+        projected.push(false);
+        pending.clear();
+        pending.push(first);
         cum_running.push(y.cost + y.barrier);
         cum_ise2.push(y.ise2);
         let mut rhs =
             |t: f64, y: &Augmented<NX>, dy: &mut Augmented<NX>| -> Result<(), SolverError> {
-                let mut u = control.input(t, &y.x, t >= b);
-                if passes > 0 {
-                    project_onto_inequalities(sys, mode, t, &y.x, &mut u, passes, buffers)?;
-                }
+                let left = t >= b;
+                let mut u = control.input(t, &y.x, left);
+                let projected = passes > 0
+                    && project_onto_inequalities(sys, mode, t, &y.x, &mut u, passes, buffers)?;
+                last_input.set(StageInput {
+                    t,
+                    left,
+                    x: y.x,
+                    u,
+                    projected,
+                });
                 let (f, l, n1) = sys.rollout_terms(mode, t, &y.x, &u, &mut g1)?;
                 dy.x = f;
                 dy.cost = l;
@@ -430,7 +471,22 @@ where
             };
         let bound = *merit_bound;
         let stats = integ.integrate(&mut rhs, a, &mut y, b, |t, y| {
-            traj.push(t, y.x, SVector::zeros(), mode, false);
+            let last = last_input.get();
+            let same = last.t.to_bits() == t.to_bits()
+                && last.left == (t >= b)
+                && last
+                    .x
+                    .iter()
+                    .zip(y.x.iter())
+                    .all(|(p, q)| p.to_bits() == q.to_bits());
+            if same {
+                traj.push(t, y.x, last.u, mode, false);
+                projected.push(last.projected);
+            } else {
+                traj.push(t, y.x, SVector::zeros(), mode, false);
+                projected.push(false);
+                pending.push(traj.len() - 1);
+            }
             cum_running.push(y.cost + y.barrier);
             cum_ise2.push(y.ise2);
             // A candidate whose running merit already exceeds the bound cannot be accepted:
@@ -448,15 +504,22 @@ where
         summary.stats += stats;
         let last = traj.len() - 1;
         traj.mode_ends[last] = switch_at_end;
-        // Inputs at the recorded points, the right side at the start, the left limit at the end.
-        for k in first..traj.len() {
+        // Inputs at the recorded points, the right side at the start, the left limit at the end:
+        // those the right side did not leave, and any whose side the step end got wrong (the
+        // right side takes the left limit from `t ≥ b`, the grid at its last point).
+        for k in first + 1..=last {
+            if (traj.times[k] >= b) != (k == last) && !pending.contains(&k) {
+                pending.push(k);
+            }
+        }
+        for &k in pending.iter() {
             let t = traj.times[k];
             let x = traj.states[k];
             let mut u = control.input(t, &x, k == last);
             let changed =
                 passes > 0 && project_onto_inequalities(sys, mode, t, &x, &mut u, passes, buffers)?;
             traj.inputs[k] = u;
-            projected.push(changed);
+            projected[k] = changed;
         }
         if switch_at_end {
             terminal += sys.terminal_cost(mode, b, &y.x);
