@@ -10,7 +10,8 @@ use crate::integrate::{
 use crate::problem::{Mode, ModeSchedule, ModelError, SwitchedSystem};
 use crate::slq::riccati::ControllerUpdate;
 use crate::trajectory::{
-    lerp, locate, project_onto_inequalities, FinalValue, Policy, ProjectionBuffers, Trajectory,
+    lerp_affine, locate, project_onto_inequalities, FinalValue, Policy, ProjectionBuffers,
+    Trajectory,
 };
 use nalgebra::SVector;
 use std::cell::Cell;
@@ -113,9 +114,16 @@ impl<const NX: usize, const NU: usize> Control<'_, NX, NU> {
                 let j = (i + 1).min(times.len() - 1);
                 let (a, b) = (&update[i], &update[j]);
                 // The same arithmetic as `Policy::input` on the recorded `ū + lₑ + αl`.
-                let u = lerp(&(a.ff + a.l * *alpha), &(b.ff + b.l * *alpha), w);
-                let xr = lerp(&states[i], &states[j], w);
-                u + lerp(&a.gain, &b.gain, w) * (x - xr)
+                lerp_affine(
+                    &(a.ff + a.l * *alpha),
+                    &(b.ff + b.l * *alpha),
+                    &a.gain,
+                    &b.gain,
+                    &states[i],
+                    &states[j],
+                    w,
+                    x,
+                )
             }
         }
     }

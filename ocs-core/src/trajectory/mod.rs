@@ -44,6 +44,45 @@ pub fn lerp<const R: usize, const C: usize>(
     a * (1.0 - w) + b * w
 }
 
+/// The interpolated affine law `lerp(u_a, u_b, w) + lerp(K_a, K_b, w) (x − lerp(x_a, x_b, w))`
+/// without forming the interpolated gain: bit for bit the value of those [`lerp`]s and
+/// nalgebra's matrix-vector product (each entry of `K` interpolated the same way, the product
+/// summed column after column), one pass over both gains and no gain-sized temporaries (a
+/// rollout evaluates it at every integrator stage).
+#[inline]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn lerp_affine<const NX: usize, const NU: usize>(
+    u_a: &SVector<f64, NU>,
+    u_b: &SVector<f64, NU>,
+    k_a: &SMatrix<f64, NU, NX>,
+    k_b: &SMatrix<f64, NU, NX>,
+    x_a: &SVector<f64, NX>,
+    x_b: &SVector<f64, NX>,
+    w: f64,
+    x: &SVector<f64, NX>,
+) -> SVector<f64, NU> {
+    let v = 1.0 - w;
+    let mut y = [0.0; NU];
+    if NX > 0 {
+        let ka = k_a.as_slice();
+        let kb = k_b.as_slice();
+        for j in 0..NX {
+            let d = x[j] - (x_a[j] * v + x_b[j] * w);
+            let (ca, cb) = (&ka[j * NU..(j + 1) * NU], &kb[j * NU..(j + 1) * NU]);
+            if j == 0 {
+                for ((y, a), b) in y.iter_mut().zip(ca).zip(cb) {
+                    *y = (a * v + b * w) * d;
+                }
+            } else {
+                for ((y, a), b) in y.iter_mut().zip(ca).zip(cb) {
+                    *y = (a * v + b * w) * d + *y;
+                }
+            }
+        }
+    }
+    SVector::from_fn(|i, _| (u_a[i] * v + u_b[i] * w) + y[i])
+}
+
 /// Whether every entry of `s` is finite, branch-free so that it vectorises (`0·v` is ±0 for a
 /// finite `v` and NaN for ±∞ and NaN): for checking solver data every call (a per-entry
 /// `is_finite` test cost ~3 µs of a HyQ LQ point).
@@ -559,10 +598,16 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
             return self.feedforward[0] + self.gains[0] * (x - self.reference[0]);
         }
         let (i, w) = locate(&self.times, t, left);
-        let u = lerp(&self.feedforward[i], &self.feedforward[i + 1], w);
-        let xr = lerp(&self.reference[i], &self.reference[i + 1], w);
-        let k = lerp(&self.gains[i], &self.gains[i + 1], w);
-        u + k * (x - xr)
+        lerp_affine(
+            &self.feedforward[i],
+            &self.feedforward[i + 1],
+            &self.gains[i],
+            &self.gains[i + 1],
+            &self.reference[i],
+            &self.reference[i + 1],
+            w,
+            x,
+        )
     }
 
     /// The gain `K(t)` (right side at a repeated time, or the left limit with `left`).
@@ -847,6 +892,33 @@ impl<const NX: usize> ValueFunction<NX> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_fused_affine_law_is_the_lerps_bit_for_bit() {
+        // Entries spread over many magnitudes, so that any other rounding order shows.
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let m = (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+            m * 10f64.powi((seed % 9) as i32 - 4)
+        };
+        for w in [0.0, 0.3, 0.999, 1.0] {
+            let ua = SVector::<f64, 5>::from_fn(|_, _| next());
+            let ub = SVector::<f64, 5>::from_fn(|_, _| next());
+            let ka = SMatrix::<f64, 5, 7>::from_fn(|_, _| next());
+            let kb = SMatrix::<f64, 5, 7>::from_fn(|_, _| next());
+            let xa = SVector::<f64, 7>::from_fn(|_, _| next());
+            let xb = SVector::<f64, 7>::from_fn(|_, _| next());
+            let x = SVector::<f64, 7>::from_fn(|_, _| next());
+            let want = lerp(&ua, &ub, w) + lerp(&ka, &kb, w) * (x - lerp(&xa, &xb, w));
+            let got = lerp_affine(&ua, &ub, &ka, &kb, &xa, &xb, w, &x);
+            for (g, e) in got.iter().zip(want.iter()) {
+                assert_eq!(g.to_bits(), e.to_bits(), "w = {w}");
+            }
+        }
+    }
 
     #[test]
     fn a_policy_built_in_place_is_checked_as_new_checks_it() {
