@@ -610,12 +610,17 @@ impl Centroidal {
         }
     }
 
-    /// Whole-body terms from the four legs' value parts.
+    /// Whole-body terms from the four legs' value parts; without `derivatives`, only those
+    /// the model's values read (feet, `r`, `J q̇`, CoM, inertia, its inverse and rate, the
+    /// momentum terms), the others left as they were. Either way the same arithmetic, so
+    /// that values agree bit for bit.
+    #[inline(always)]
     fn assemble(
         &self,
         legs: &[LegTerms<f64>; 4],
         qd: &SVector<f64, 12>,
         out: &mut CentroidalTerms,
+        derivatives: bool,
     ) {
         let mut mc = self.base_mc;
         let mut l_sum = self.base_inertia;
@@ -636,22 +641,26 @@ impl Centroidal {
             out.feet[i] = v3(&leg.foot);
             out.r[i] = out.feet[i] - c;
             let jac = Matrix3::from_columns(&leg.jac.map(|j| v3(&j)));
-            out.jac[i] = jac;
             let qi = Vector3::new(qd[3 * i], qd[3 * i + 1], qd[3 * i + 2]);
             out.jq[i] = jac * qi;
+            if derivatives {
+                out.jac[i] = jac;
+            }
             for k in 0..3 {
                 let col = 3 * i + k;
                 let kk = v3(&leg.k[k]);
                 let hh = v3(&leg.h[k]);
                 let di = sym3(&leg.dl[k]) - dp_matrix(&c, &kk);
-                out.a_lin.set_column(col, &kk);
-                let a_ang = hh - c.cross(&kk);
-                out.a_ang.set_column(col, &a_ang);
-                out.j_com_rot.set_column(col, &(out.inertia_inv * a_ang));
+                if derivatives {
+                    out.a_lin.set_column(col, &kk);
+                    let a_ang = hh - c.cross(&kk);
+                    out.a_ang.set_column(col, &a_ang);
+                    out.j_com_rot.set_column(col, &(out.inertia_inv * a_ang));
+                    out.d_inertia[col] = di;
+                }
                 lin += kk * qd[col];
                 h_o += hh * qd[col];
                 idot += di * qd[col];
-                out.d_inertia[col] = di;
             }
         }
         out.lin_momentum = lin;
@@ -660,12 +669,30 @@ impl Centroidal {
     }
 
     /// Whole-body terms at `(q, q̇)` (values and first derivatives, no second derivatives).
+    #[cfg(test)]
     pub fn terms(&self, q: &SVector<f64, 12>, qd: &SVector<f64, 12>, out: &mut CentroidalTerms) {
+        self.legs_and_assemble(q, qd, out, true);
+    }
+
+    /// The terms the model's values read at `(q, q̇)` (see [`assemble`](Self::assemble)):
+    /// what a rollout evaluates at every stage, bit for bit the same values as the full terms.
+    pub fn values(&self, q: &SVector<f64, 12>, qd: &SVector<f64, 12>, out: &mut CentroidalTerms) {
+        self.legs_and_assemble(q, qd, out, false);
+    }
+
+    #[inline(always)]
+    fn legs_and_assemble(
+        &self,
+        q: &SVector<f64, 12>,
+        qd: &SVector<f64, 12>,
+        out: &mut CentroidalTerms,
+        derivatives: bool,
+    ) {
         let legs: [LegTerms<f64>; 4] = std::array::from_fn(|i| {
             let chain = &self.chains[i];
             chain.terms(&chain.pose([q[3 * i], q[3 * i + 1], q[3 * i + 2]]))
         });
-        self.assemble(&legs, qd, out);
+        self.assemble(&legs, qd, out, derivatives);
     }
 
     /// Whole-body terms and the joint-angle derivatives of the contracted terms at
@@ -699,7 +726,7 @@ impl Centroidal {
                 h: j.h.map(|c| vv(&c)),
             }
         });
-        self.assemble(&values, qd, out);
+        self.assemble(&values, qd, out, true);
 
         let c = out.com;
         let lin = out.lin_momentum;
@@ -752,6 +779,17 @@ mod tests {
         let reference = kin.terms::<f64>(&q);
         let mut t = CentroidalTerms::default();
         cen.terms(&q, &qd, &mut t);
+        // The value path's terms are the full ones bit for bit.
+        let mut v = CentroidalTerms::default();
+        cen.values(&q, &qd, &mut v);
+        assert_eq!(
+            (v.feet, v.r, v.jq, v.com, v.inertia, v.inertia_inv),
+            (t.feet, t.r, t.jq, t.com, t.inertia, t.inertia_inv)
+        );
+        assert_eq!(
+            (v.inertia_rate, v.lin_momentum, v.omega_joints),
+            (t.inertia_rate, t.lin_momentum, t.omega_joints)
+        );
         assert!((t.com - reference.com).abs().max() < 1e-14);
         assert!((t.inertia - reference.inertia).abs().max() < 1e-12);
         assert!((t.a_lin - reference.a_linear).abs().max() < 1e-12);

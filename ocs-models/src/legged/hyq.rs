@@ -410,8 +410,12 @@ impl HyqCore {
 /// Swing target `c(t)` of a swing leg from the gait schedule (0 where the schedule has no
 /// swing of this leg at `t`).
 pub(crate) fn swing_target(core: &HyqCore, gait: &GaitSchedule, leg: Leg, t: f64) -> f64 {
-    gait.swing_interval(leg, t)
-        .map_or(0.0, |(lo, td)| core.swing.velocity(lo, td, t))
+    swing_target_in(core, gait.swing_interval(leg, t), t)
+}
+
+/// [`swing_target`] from the swing interval ([`GaitSchedule::swing_interval`]) at `t`.
+fn swing_target_in(core: &HyqCore, interval: Option<(f64, f64)>, t: f64) -> f64 {
+    interval.map_or(0.0, |(lo, td)| core.swing.velocity(lo, td, t))
 }
 
 /// The horizontal velocity target `Δ σ̇(t)` of swing `leg` at `t` from the planned steps
@@ -426,7 +430,18 @@ pub(crate) fn swing_horizontal_target(
     if !core.settings.swing_foothold_tracking {
         return [0.0, 0.0];
     }
-    match gait.swing_interval(leg, t) {
+    swing_horizontal_target_in(core, steps, leg, gait.swing_interval(leg, t), t)
+}
+
+/// [`swing_horizontal_target`] from the swing interval at `t`, with tracking on.
+fn swing_horizontal_target_in(
+    core: &HyqCore,
+    steps: &StepPlan,
+    leg: Leg,
+    interval: Option<(f64, f64)>,
+    t: f64,
+) -> [f64; 2] {
+    match interval {
         Some((lo, td)) => {
             let d = steps.step(leg, lo).unwrap_or([0.0, 0.0]);
             let r = core.swing.step_rate(lo, td, t);
@@ -662,7 +677,9 @@ impl Hyq {
         pt
     }
 
-    /// [`point`](Self::point) into caller storage (the kinematics terms are large).
+    /// [`point`](Self::point) into caller storage (the kinematics terms are large). Without
+    /// `second`, only the kinematics terms the values read are written (see
+    /// `Centroidal::values`), not their derivatives.
     #[inline]
     fn fill_point(
         &self,
@@ -680,7 +697,7 @@ impl Hyq {
         let cen = &self.core.centroidal;
         match second {
             Some(s) => cen.terms_and_second(&q, &pt.qd, &pt.omega, &mut pt.cen, s),
-            None => cen.terms(&q, &pt.qd, &mut pt.cen),
+            None => cen.values(&q, &pt.qd, &mut pt.cen),
         }
         (pt.rot, pt.euler_rates, pt.body_axes) = euler_maps(&pt.theta);
         pt.omega_b = pt.omega - pt.cen.omega_joints;
@@ -842,12 +859,14 @@ impl Hyq {
             if stance {
                 e.fixed_rows_mut::<3>(row).copy_from(&uf);
             } else {
+                // One schedule search for both targets.
+                let interval = self.gait.swing_interval(leg, t);
                 let vt = if tracking {
-                    self.swing_horizontal_velocity(leg, t)
+                    swing_horizontal_target_in(&self.core, &self.steps, leg, interval, t)
                 } else {
                     [0.0, 0.0]
                 };
-                let normal = swing_target(&self.core, &self.gait, leg, t);
+                let normal = swing_target_in(&self.core, interval, t);
                 for (k, d) in dirs.iter().take(nvel).enumerate() {
                     let target = if k + 1 == nvel { normal } else { vt[k] };
                     e[row + k] = d.dot(&uf) - target;
@@ -1140,7 +1159,9 @@ impl SwitchedSystem<24, 24> for Hyq {
         u: &SVector<f64, 24>,
         g1: &mut SVector<f64, 24>,
     ) -> Result<(SVector<f64, 24>, f64, usize), ModelError> {
-        let pt = self.point(x, u, None);
+        // Filled in place: returned by value, the point (~2.7 kB) was copied at every stage.
+        let mut pt = Point::default();
+        self.fill_point(x, u, None, &mut pt);
         let mut f = SVector::zeros();
         self.flow_impl(&pt, None, &mut f, None);
         let l = self.running_cost(mode, t, x, u);
