@@ -12,7 +12,7 @@ pub mod trace;
 pub mod trajectory;
 
 pub use check::{check_derivatives, DerivativeReport, EvalPoint};
-pub use integrate::{IntegratorError, IntegratorSettings, Method};
+pub use integrate::{IntegratorError, IntegratorSettings, Method, StepControl};
 pub use lqr::{care, care_projected, CareSettings, CareSolution, CareSolver, CareStart, LqrError};
 pub use problem::{
     ConstraintCapacities, ConstraintValues, ConstraintVec, CostQuadratic, FlowLinear, InequalityLq,

@@ -2,7 +2,7 @@
 
 use ocs_core::slq::BackwardForm;
 use ocs_core::slq::SettingsError;
-use ocs_core::{BackwardPass, SlqSettings};
+use ocs_core::{BackwardPass, SlqSettings, StepControl};
 use ocs_models::legged::{Gait, HyqError, HyqSettings};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -113,6 +113,18 @@ pub struct MpcSettings {
     /// Relative tolerance of the MPC's adaptive forward pass. Overrides
     /// `slq.forward.rel_tol`. Default 1e-3 (see `forward_max_step`).
     pub forward_rel_tol: f64,
+    /// Step-size control of the MPC's adaptive forward pass. Overrides
+    /// `slq.forward.step_control`. Default [`StepControl::Cautious`]: the rollouts' feedback
+    /// gains grow steeply in the last ~20 ms before each switch (the force gains of a HyQ
+    /// plan from ~5e3 to 1e5–2e5), where the step size is bound by stability and the
+    /// standard control alternated accepted steps with rejected ones 2–5× larger (~20 % of
+    /// the steps rejected), then started the next mode from the tiny step it ended with.
+    /// Measured on HyQ trotting (`bench_mpc`, 2 modes, SLQ, 1 thread, against `Standard`):
+    /// 18 → 10 rejected steps per rollout, 72.6 → 68.9 grid points, line-search rollouts
+    /// 1.37 → 1.28 per call, forward 0.93 → 0.82 ms and line search 1.30 → 1.07 ms per call;
+    /// the same closed loop (|roll| ≤ 0.13°, |pitch| 0.19 → 0.16°; the 150 N push: |roll| ≤
+    /// 0.51°, |pitch| ≤ 0.53°, drift 0.057 m in both).
+    pub forward_step_control: StepControl,
     /// Line-search candidates rolled out at once (`slq.line_search.batch`, which this
     /// overrides); 0 = one per solver thread. Default 0: on one thread the solver tries
     /// α = 1 alone and halves it only when it fails, instead of always paying for the
@@ -140,7 +152,8 @@ pub struct MpcSettings {
     /// The terminal value: LQR weights and discount.
     pub terminal: TerminalSettings,
     /// The remaining solver settings. `max_iterations`, `backward_pass`, `threads`,
-    /// `forward.max_step`, `forward.abs_tol`, `forward.rel_tol`, `line_search.batch`,
+    /// `forward.max_step`, `forward.abs_tol`, `forward.rel_tol`, `forward.step_control`,
+    /// `line_search.batch`,
     /// `constraint_merit_weight` and `backward_form` are overridden by the fields
     /// above.
     pub slq: SlqSettings,
@@ -162,6 +175,7 @@ impl Default for MpcSettings {
             forward_max_step: 0.02,
             forward_abs_tol: 1e-5,
             forward_rel_tol: 1e-3,
+            forward_step_control: StepControl::Cautious,
             line_search_batch: 0,
             constraint_merit_weight: 1e4,
             backward_form: BackwardForm::Discrete,
@@ -303,6 +317,7 @@ impl MpcSettings {
         s.forward.max_step = self.forward_max_step;
         s.forward.abs_tol = self.forward_abs_tol;
         s.forward.rel_tol = self.forward_rel_tol;
+        s.forward.step_control = self.forward_step_control;
         s.line_search.batch = match self.line_search_batch {
             0 => match self.threads {
                 0 => std::thread::available_parallelism().map_or(1, |n| n.get()),

@@ -75,6 +75,23 @@ pub enum Method {
     Rk4,
 }
 
+/// How the adaptive method chooses its step sizes.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepControl {
+    /// `h · clamp(0.9 · err^(−1/5), 0.2, 5)` after every step; a call starts from the last
+    /// call's final step size (after [`Integrator::reset`], from a tenth of the span).
+    #[default]
+    Standard,
+    /// For step sizes bound by stability rather than accuracy, as in a closed loop whose
+    /// feedback gains grow near the end of an interval: the step after a rejected one does
+    /// not grow (Hairer, Nørsett & Wanner, *Solving ODEs I*, II.4), so that the step size
+    /// does not alternate between accepted steps and rejected steps 2–5× larger, and every
+    /// call starts from a tenth of its span (at most `max_step`) instead of the last call's
+    /// final step, which such an interval ends small.
+    Cautious,
+}
+
 /// Integrator settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -95,6 +112,8 @@ pub struct IntegratorSettings {
     pub fixed_step: f64,
     /// Most steps (accepted and rejected) per integration call. Default 100 000.
     pub max_steps: usize,
+    /// Step-size control of the adaptive method. Default [`StepControl::Standard`].
+    pub step_control: StepControl,
 }
 
 impl Default for IntegratorSettings {
@@ -107,6 +126,7 @@ impl Default for IntegratorSettings {
             min_step: 1e-10,
             fixed_step: 0.01,
             max_steps: 100_000,
+            step_control: StepControl::Standard,
         }
     }
 }
@@ -483,7 +503,9 @@ impl<Y: OdeState> Integrator<Y> {
         let (atol, rtol, max_step, min_step) = (s.abs_tol, s.rel_tol, s.max_step, s.min_step);
         let dir = (t1 - t0).signum();
         let span = (t1 - t0).abs();
-        let mut h = if self.h_hint > 0.0 {
+        let cautious = s.step_control == StepControl::Cautious;
+        let mut after_rejection = false;
+        let mut h = if self.h_hint > 0.0 && !cautious {
             self.h_hint
         } else {
             (span * 0.1).min(max_step)
@@ -538,6 +560,7 @@ impl<Y: OdeState> Integrator<Y> {
             if !err.is_finite() || !self.y_new.is_finite() {
                 // Non-finite trial: shrink hard; a finite state never recovered is an error.
                 stats.rejected += 1;
+                after_rejection = true;
                 h = h_step * 0.1;
                 if h < min_step {
                     return Err(IntegratorError::NonFiniteState { t: t + hs }.into());
@@ -567,9 +590,16 @@ impl<Y: OdeState> Integrator<Y> {
                     self.h_hint = h_step.max(h.min(max_step));
                     return Ok(());
                 }
-                h = (h_step * factor).min(max_step);
+                let grow = if cautious && after_rejection {
+                    factor.min(1.0)
+                } else {
+                    factor
+                };
+                after_rejection = false;
+                h = (h_step * grow).min(max_step);
             } else {
                 stats.rejected += 1;
+                after_rejection = true;
                 h = h_step * factor.min(1.0);
                 if h < min_step {
                     return Err(IntegratorError::StepSizeTooSmall { t, h }.into());
@@ -626,6 +656,67 @@ mod tests {
             assert!(grid.windows(2).all(|w| w[1] > w[0]));
             assert_eq!(stats.accepted, grid.len());
         }
+    }
+
+    #[test]
+    fn cautious_control_rejects_fewer_steps_where_stability_bounds_the_step() {
+        // Two stiff components relaxing towards a ramp with a gain growing towards t = 2, as
+        // the rollouts' feedback gains grow towards a switch: there the step is bound by
+        // stability, and the standard control follows accepted steps with rejected larger ones.
+        let run = |step_control| {
+            let s = IntegratorSettings {
+                abs_tol: 1e-5,
+                rel_tol: 1e-3,
+                max_step: 0.02,
+                step_control,
+                ..Default::default()
+            };
+            let mut y = vector![0.0, 0.0, 0.0];
+            let mut integ = Integrator::new(s, &y);
+            let mut first_steps = vec![];
+            let mut stats = vec![];
+            for (t0, t1) in [(0.0, 2.0), (2.0, 2.5)] {
+                let mut first = None;
+                let s = integ
+                    .integrate::<IntegratorError, _, _>(
+                        &mut |t, y: &SVector<f64, 3>, dy: &mut SVector<f64, 3>| {
+                            let l = if t < 2.0 { 200.0 / (2.1 - t) } else { 1.0 };
+                            let (a, b) = (y[0] - y[2], y[1] - 2.0 * y[2]);
+                            *dy = vector![
+                                -l * a + 0.3 * l * (y[1] - y[2]),
+                                -l * b - 0.3 * l * a,
+                                1.0
+                            ];
+                            Ok(())
+                        },
+                        t0,
+                        &mut y,
+                        t1,
+                        |t, _| {
+                            first.get_or_insert(t - t0);
+                            Ok(())
+                        },
+                    )
+                    .unwrap();
+                stats.push(s);
+                first_steps.push(first.unwrap());
+            }
+            (y, stats, first_steps)
+        };
+        let (ys, standard, hs) = run(StepControl::Standard);
+        let (yc, cautious, hc) = run(StepControl::Cautious);
+        // Both within the tolerance (rel_tol 1e-3 of values ~4) of each other.
+        assert!((ys - yc).amax() < 1e-2, "{ys} {yc}");
+        let (standard, cautious) = (standard[0], cautious[0]);
+        assert!(
+            cautious.rejected * 5 < standard.rejected * 4
+                && cautious.evaluations < standard.evaluations,
+            "{standard:?} {cautious:?}"
+        );
+        // The second call: the standard control starts from the first call's last (stiff,
+        // small) step, the cautious one from a tenth of the span.
+        assert!(hs[1] < 0.01, "{hs:?}");
+        assert!((hc[1] - 0.02).abs() < 1e-12, "{hc:?}");
     }
 
     #[test]
