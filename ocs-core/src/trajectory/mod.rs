@@ -74,8 +74,9 @@ pub(crate) fn lerp_affine<const NX: usize, const NU: usize>(
                     *y = (a * v + b * w) * d;
                 }
             } else {
+                // (`y + p` is `p + y`: nalgebra's `p + 1·y`, exactly.)
                 for ((y, a), b) in y.iter_mut().zip(ca).zip(cb) {
-                    *y = (a * v + b * w) * d + *y;
+                    *y += (a * v + b * w) * d;
                 }
             }
         }
