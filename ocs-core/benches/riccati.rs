@@ -141,6 +141,22 @@ fn bench(c: &mut Criterion) {
             black_box(up.l[0])
         })
     });
+    // The discrete backward pass's form: W = ZZᵀ factorised in the LQ phase (10 free inputs).
+    let mut p_factored = p.clone();
+    p_factored.factor_w();
+    c.bench_function("controller_update_24x24_low_rank", |b| {
+        b.iter(|| {
+            up.compute(black_box(&p_factored), black_box(&v));
+            black_box(up.l[0])
+        })
+    });
+    let mut q = p.clone();
+    c.bench_function("factor_w_24x24_trot", |b| {
+        b.iter(|| {
+            black_box(&mut q).factor_w();
+            black_box(q.w_rank)
+        })
+    });
 }
 
 criterion_group!(benches, bench);
