@@ -46,7 +46,7 @@ use rayon::prelude::*;
 use riccati::{ControllerUpdate, ProjectedLq, ProjectionFailure, RiccatiState};
 use rollout::{relaxed_barrier, rollout, Control, Horizon, Lagrangian, Rollout};
 use serde::{Deserialize, Serialize};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 use thiserror::Error;
 
@@ -331,6 +331,8 @@ struct Workspace<const NX: usize, const NU: usize> {
     candidates: Vec<Rollout<NX, NU>>,
     candidate_failed: Vec<bool>,
     lq: Vec<LqPoint<NX, NU>>,
+    /// One LQ point per solver thread, where the LQ phase builds the points it projects once.
+    lq_scratch: Vec<Mutex<LqPoint<NX, NU>>>,
     proj: Vec<ProjectedLq<NX, NU>>,
     /// Projection without the pinned inequalities, at points where some are pinned.
     proj_free: Vec<ProjectedLq<NX, NU>>,
@@ -374,6 +376,7 @@ impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
                 .collect(),
             candidate_failed: vec![false; n_cand],
             lq: Vec::new(),
+            lq_scratch: Vec::new(),
             proj: Vec::new(),
             proj_free: Vec::new(),
             pinned: Vec::new(),
@@ -794,6 +797,9 @@ where
             break;
         }
         let n = ws.nominal.traj.len();
+        while ws.lq_scratch.len() < rayon::current_num_threads().max(1) {
+            ws.lq_scratch.push(Mutex::new(sys.create_lq_point()));
+        }
         while ws.lq.len() < n {
             ws.lq.push(sys.create_lq_point());
             ws.proj.push(ProjectedLq::default());
@@ -1115,6 +1121,7 @@ where
                 rho,
                 horizon.lagrangian,
                 &mut ws.lq[..n],
+                &ws.lq_scratch,
                 &mut ws.proj[..n],
                 &mut ws.proj_free[..n],
                 &mut ws.pinned[..n],
@@ -1465,6 +1472,7 @@ fn lq_step<Sys, const NX: usize, const NU: usize>(
     rho: f64,
     lagrangian: Option<Lagrangian<'_>>,
     lq: &mut [LqPoint<NX, NU>],
+    lq_scratch: &[Mutex<LqPoint<NX, NU>>],
     proj: &mut [ProjectedLq<NX, NU>],
     proj_free: &mut [ProjectedLq<NX, NU>],
     pinned: &mut [usize],
@@ -1480,9 +1488,24 @@ where
             .zip(proj.par_iter_mut())
             .zip(proj_free.par_iter_mut().zip(pinned.par_iter_mut()))
             .enumerate()
-            .try_for_each(|(k, ((lq, pj), (pj_free, pinned)))| {
+            .try_for_each(|(k, ((lq_k, pj), (pj_free, pinned)))| {
                 let (t, mode) = (traj.times[k], traj.modes[k]);
                 let (x, u) = (&traj.states[k], &traj.inputs[k]);
+                let projected_here = k < projected.len() && projected[k];
+                // The LQ data of a point is read once, by the projection below, except where
+                // inequalities may be pinned (the controller update reads them again): build
+                // it in this thread's scratch point, which stays in cache, instead of the
+                // point's own ~50 kB (HyQ) that the model would first zero in memory. A
+                // scratch point already taken (a model that runs rayon inside `lq_model`)
+                // falls back to the point's own storage; the results are the same.
+                let slot = rayon::current_thread_index().unwrap_or(0) % lq_scratch.len();
+                let mut scratch = (!projected_here)
+                    .then(|| lq_scratch[slot].try_lock().ok())
+                    .flatten();
+                let lq = match scratch.as_deref_mut() {
+                    Some(s) => s,
+                    None => lq_k,
+                };
                 sys.lq_model(mode, t, x, u, lq)?;
                 if let Some((mu, delta)) = barrier {
                     add_barrier(lq, mu, delta);
@@ -1505,7 +1528,7 @@ where
                     }
                 };
                 *pinned = 0;
-                if k < projected.len() && projected[k] {
+                if projected_here {
                     pj_free.project(lq, rho).map_err(failure)?;
                     *pinned = pin_active_inequalities(lq);
                     if *pinned == 0 || pj.project(lq, rho).is_err() {
