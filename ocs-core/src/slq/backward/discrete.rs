@@ -691,12 +691,14 @@ where
     }
     let times = &traj.times;
     let DiscreteScratch {
-        lo: d0,
-        hi: d1,
+        lo: lo_data,
+        hi: hi_data,
         linear,
         control,
     } = scratch;
-    // `d1` holds the data of point `k` when the step from `k` starts (computed once a point).
+    let (mut d0, mut d1) = (lo_data, hi_data);
+    // `d1` holds the data of point `k` when the step from `k` starts (computed once a point;
+    // the two slots trade places by reference, not by copying their ~15 kB).
     let mut have_hi = false;
     for k in (lo + 1..=hi).rev() {
         let (head, tail) = value.split_at_mut(k - lo);
@@ -717,7 +719,7 @@ where
             if !discrete_step(d0, d1, h, y, linear, control) {
                 return Err(non_finite_value(traj, proj, times[k - 1]));
             }
-            std::mem::swap(d0, d1);
+            std::mem::swap(&mut d0, &mut d1);
             have_hi = true;
             stats.accepted += 1;
             stats.evaluations += 2;
