@@ -1719,6 +1719,113 @@ mod tests {
         }
     }
 
+    /// `ẋ = Ax + Bu` with a state-dependent `A` (so points differ) and a quadratic cost.
+    struct Drift;
+    impl SwitchedSystem<2, 1> for Drift {
+        fn flow(
+            &self,
+            _: Mode,
+            _: f64,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+        ) -> SVector<f64, 2> {
+            SVector::from([x[1], -x[0].sin() + u[0]])
+        }
+        fn flow_linear(
+            &self,
+            mode: Mode,
+            t: f64,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            out: &mut crate::FlowLinear<2, 1>,
+        ) {
+            out.value = self.flow(mode, t, x, u);
+            out.a = SMatrix::from([[0.0, -x[0].cos()], [1.0, 0.0]]);
+            out.b = SMatrix::from([[0.0, 1.0]]);
+        }
+        fn running_cost(&self, _: Mode, _: f64, x: &SVector<f64, 2>, u: &SVector<f64, 1>) -> f64 {
+            0.5 * (x.norm_squared() + 0.1 * u[0] * u[0])
+        }
+        fn running_cost_quadratic(
+            &self,
+            mode: Mode,
+            t: f64,
+            x: &SVector<f64, 2>,
+            u: &SVector<f64, 1>,
+            out: &mut CostQuadratic<2, 1>,
+        ) {
+            out.value = self.running_cost(mode, t, x, u);
+            out.dx = *x;
+            out.du = u * 0.1;
+            out.dxx = SMatrix::identity();
+            out.duu = SMatrix::from([[0.1]]);
+            out.dxu = SMatrix::zeros();
+        }
+    }
+
+    #[test]
+    fn the_lq_phase_gives_the_same_points_with_its_scratch_taken() {
+        let sys = Drift;
+        let settings = SlqSettings {
+            backward_form: BackwardForm::Discrete,
+            ..SlqSettings::default()
+        };
+        let mut traj = Trajectory::<2, 1>::default();
+        for k in 0..9 {
+            let t = 0.1 * k as f64;
+            traj.push(
+                t,
+                SVector::from([t.sin(), t.cos()]),
+                SVector::from([t]),
+                Mode(0),
+                false,
+            );
+        }
+        let n = traj.len();
+        // On one thread, as the solver with `threads = 1`: one scratch point, never contended.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let run = |scratch: &[Mutex<LqPoint<2, 1>>]| {
+            let mut lq = vec![sys.create_lq_point(); n];
+            let mut proj = vec![ProjectedLq::default(); n];
+            let mut proj_free = vec![ProjectedLq::default(); n];
+            let mut pinned = vec![0; n];
+            pool.install(|| {
+                lq_step(
+                    &sys,
+                    &settings,
+                    &traj,
+                    &[],
+                    None,
+                    false,
+                    0.0,
+                    None,
+                    &mut lq,
+                    scratch,
+                    &mut proj,
+                    &mut proj_free,
+                    &mut pinned,
+                )
+            })
+            .unwrap();
+            (lq, proj)
+        };
+        let scratch = [Mutex::new(sys.create_lq_point())];
+        let (lq_free, proj_free) = run(&scratch);
+        // Built in the scratch point: the points' own storage stays untouched.
+        let zero = SMatrix::<f64, 2, 2>::zeros();
+        assert!(lq_free.iter().all(|p| p.flow.a == zero));
+        // A scratch point already taken (a nested task): the points' own storage, same data.
+        let guard = scratch[0].lock().unwrap();
+        let (lq_taken, proj_taken) = run(&scratch);
+        drop(guard);
+        assert_eq!(proj_taken, proj_free);
+        assert!(lq_taken.iter().all(|p| p.flow.a != zero));
+        assert!(proj_free.iter().all(|p| p.w_rank == Some(1)));
+    }
+
     #[test]
     fn lq_is_finite_reads_only_the_active_inequality_rows() {
         let mut lq = LqPoint::<3, 2>::new(4);
