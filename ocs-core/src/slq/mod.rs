@@ -330,6 +330,8 @@ struct Workspace<const NX: usize, const NU: usize> {
     nominal: Rollout<NX, NU>,
     candidates: Vec<Rollout<NX, NU>>,
     candidate_failed: Vec<bool>,
+    /// LQ data of the points whose pinned inequalities the controller update reads again
+    /// (the other points' data is built in `lq_scratch`, and what is left here is stale).
     lq: Vec<LqPoint<NX, NU>>,
     /// One LQ point per solver thread, where the LQ phase builds the points it projects once.
     lq_scratch: Vec<Mutex<LqPoint<NX, NU>>>,
@@ -1065,7 +1067,7 @@ fn final_riccati_state<const NX: usize, const NU: usize>(
 
 /// Phase 1 of an iteration: the LQ model and its projection (parallel over the points), the
 /// backward pass (sequential or partitioned) and the controller update. The LQ model is
-/// (re)computed when the Hamiltonian flag asks for other curvature than `ws.lq` holds.
+/// (re)computed when the Hamiltonian flag asks for other curvature than `ws.proj` holds.
 /// Fallbacks, each logged in `fallbacks`: a partitioned pass that diverges is redone
 /// sequentially; a Hamiltonian curvature that makes the pass diverge is replaced by
 /// Gauss-Newton's.

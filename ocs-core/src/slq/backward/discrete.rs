@@ -109,7 +109,8 @@ impl<const NX: usize, const NU: usize> ReducedLq<NX, NU> {
             let mut z = SMatrix::<f64, NU, NU>::zeros();
             self.rank = factor_and_map(&p.w, &p.b, &mut z, &mut self.g);
         }
-        self.br = p.b * (p.w * p.r);
+        let wr = p.w * p.r;
+        self.br = p.b * wr;
         p.b.mul_to(&p.e, &mut self.be);
         if all_zero(p.pt.as_slice()) {
             // No state-input cross term (HyQ): Â = Ã, Q̂ = Q̃.
@@ -129,7 +130,7 @@ impl<const NX: usize, const NU: usize> ReducedLq<NX, NU> {
             self.le = p.pt.tr_mul(&p.e) - p.cre;
         }
         self.bias = p.bias;
-        self.half_rwr = 0.5 * p.r.dot(&(p.w * p.r));
+        self.half_rwr = 0.5 * p.r.dot(&wr);
         self.er = p.e.dot(&p.r) - 0.5 * p.ere;
     }
 
