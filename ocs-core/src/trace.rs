@@ -870,6 +870,37 @@ struct Chunk {
     /// Slot of each output (0: the output does not depend on this chunk).
     outputs: Vec<u32>,
     slots: usize,
+    /// Nodes of the tape (bound of every `Step::node`).
+    nodes: usize,
+}
+
+impl Chunk {
+    /// Panics unless every index of the steps is within the chunk's bounds, which the
+    /// forward pass relies on.
+    fn check(&self) {
+        let ok = self.steps.iter().all(|st| {
+            st.a < self.slots as u32
+                && st.b < self.slots as u32
+                && st.dst < self.slots as u32
+                && (st.node as usize) < self.nodes
+        }) && self
+            .seeds
+            .iter()
+            .all(|&(s, l)| s < self.slots as u32 && l < LANES as u32)
+            && self.outputs.iter().all(|&o| o < self.slots as u32);
+        assert!(ok, "tape chunk with an index out of bounds");
+    }
+}
+
+/// Multiplications of vertex elimination in three orders ([`Tape::elimination_costs`]).
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, Default)]
+pub struct EliminationCosts {
+    pub forward: usize,
+    pub reverse: usize,
+    pub markowitz: usize,
+    /// Structurally nonzero entries of the Jacobian.
+    pub jacobian_entries: usize,
 }
 
 /// A recorded function, ready to differentiate. Immutable; shared by all threads.
@@ -908,6 +939,12 @@ impl Tape {
             .map_or(0, |b| b.chunks.iter().map(|c| c.steps.len()).sum())
     }
 
+    /// Derivative slots the largest chunk's forward pass keeps (for profiling).
+    #[doc(hidden)]
+    pub fn slots(&self) -> usize {
+        self.body.as_ref().map_or(0, |b| b.slots)
+    }
+
     /// Σ over operation nodes of the number of variables each depends on (for profiling).
     #[doc(hidden)]
     pub fn entries(&self) -> usize {
@@ -926,6 +963,97 @@ impl Tape {
             }
         }
         h
+    }
+
+    /// Scalar multiplications that vertex elimination on this tape's linearised graph
+    /// would take in three orders (for profiling; quadratic in the tape's length).
+    ///
+    /// Eliminating an intermediate node `v` adds `c_jv c_vi` to the edge `i → j` for every
+    /// predecessor `i` and successor `j`: `|pred(v)| · |succ(v)|` multiplications. The
+    /// forward order is what forward mode does with one direction per variable, the
+    /// reverse order what reverse mode does with one adjoint per output; Markowitz order
+    /// eliminates the node of smallest `|pred| · |succ|` first.
+    #[doc(hidden)]
+    pub fn elimination_costs(&self) -> EliminationCosts {
+        use std::collections::BTreeSet;
+        let Some(b) = self.body.as_ref() else {
+            return EliminationCosts::default();
+        };
+        let (n, no) = (b.nodes.len(), b.outputs.len());
+        // Nodes that depend on a variable; the rest have zero derivatives.
+        let mut active = vec![false; n];
+        for (k, nd) in b.nodes.iter().enumerate() {
+            active[k] = match nd.op {
+                Op::Input => true,
+                Op::Const => false,
+                _ => active[nd.a as usize] || (nd.b != u32::MAX && active[nd.b as usize]),
+            };
+        }
+        type Graph = (Vec<BTreeSet<usize>>, Vec<BTreeSet<usize>>);
+        // Each output gets a sink of its own (an output may also feed other nodes).
+        let graph = || -> Graph {
+            let mut pred = vec![BTreeSet::new(); n + no];
+            let mut succ = vec![BTreeSet::new(); n + no];
+            let mut edge = |p: usize, s: usize| {
+                pred[s].insert(p);
+                succ[p].insert(s);
+            };
+            for (k, nd) in b.nodes.iter().enumerate() {
+                if active[k] && nd.op != Op::Input {
+                    for p in [nd.a, nd.b] {
+                        if p != u32::MAX && active[p as usize] {
+                            edge(p as usize, k);
+                        }
+                    }
+                }
+            }
+            for (i, &o) in b.outputs.iter().enumerate() {
+                if active[o as usize] {
+                    edge(o as usize, n + i);
+                }
+            }
+            (pred, succ)
+        };
+        let eliminate = |(pred, succ): &mut Graph, v: usize| {
+            let ps: Vec<usize> = std::mem::take(&mut pred[v]).into_iter().collect();
+            let ss: Vec<usize> = std::mem::take(&mut succ[v]).into_iter().collect();
+            for &p in &ps {
+                succ[p].remove(&v);
+            }
+            for &s in &ss {
+                pred[s].remove(&v);
+                for &p in &ps {
+                    pred[s].insert(p);
+                    succ[p].insert(s);
+                }
+            }
+            ps.len() * ss.len()
+        };
+        let inner: Vec<usize> = (0..n)
+            .filter(|&k| active[k] && b.nodes[k].op != Op::Input)
+            .collect();
+        let mut g = graph();
+        let forward = inner.iter().map(|&v| eliminate(&mut g, v)).sum();
+        let mut g = graph();
+        let reverse = inner.iter().rev().map(|&v| eliminate(&mut g, v)).sum();
+        let mut g = graph();
+        let mut left: BTreeSet<usize> = inner.iter().copied().collect();
+        let mut markowitz = 0;
+        while let Some(v) = left
+            .iter()
+            .copied()
+            .min_by_key(|&v| g.0[v].len() * g.1[v].len())
+        {
+            left.remove(&v);
+            markowitz += eliminate(&mut g, v);
+        }
+        let jacobian_entries = (0..no).map(|i| g.0[n + i].len()).sum();
+        EliminationCosts {
+            forward,
+            reverse,
+            markowitz,
+            jacobian_entries,
+        }
     }
 
     fn build(key: u64, nodes: &[RNode], outputs: &[u32], n_vars: usize) -> Tape {
@@ -1068,14 +1196,19 @@ impl Tape {
                     vars[var_lane[var]] = var as u32;
                 }
             }
-            max_slots = max_slots.max(next as usize);
-            chunks.push(Chunk {
+            let mut outputs: Vec<u32> = new_outputs.iter().map(|&o| slot[o as usize]).collect();
+            let used = reuse_slots(&mut seeds, &mut steps, &mut outputs, next as usize);
+            max_slots = max_slots.max(used);
+            let chunk = Chunk {
                 vars,
                 seeds,
                 steps,
-                outputs: new_outputs.iter().map(|&o| slot[o as usize]).collect(),
-                slots: next as usize,
-            });
+                outputs,
+                slots: used,
+                nodes: vnodes.len(),
+            };
+            chunk.check();
+            chunks.push(chunk);
         }
         Tape {
             key,
@@ -1088,6 +1221,70 @@ impl Tape {
             }),
         }
     }
+}
+
+/// Gives the slots of a chunk's forward pass back once their last reader has run, so that
+/// the derivative parts in flight stay in the first-level cache (a slot per node would span
+/// ~100 kB per chunk on HyQ's flow). Slot 0 stays the zero slot; outputs keep theirs to the
+/// end. Returns the number of slots used.
+fn reuse_slots(
+    seeds: &mut [(u32, u32)],
+    steps: &mut [Step],
+    outputs: &mut [u32],
+    n_virtual: usize,
+) -> usize {
+    const NEVER: usize = usize::MAX;
+    // Last step reading each virtual slot (outputs: never freed).
+    let mut last = vec![0usize; n_virtual];
+    let mut read = vec![false; n_virtual];
+    for (i, st) in steps.iter().enumerate() {
+        for v in [st.a, st.b] {
+            last[v as usize] = i;
+            read[v as usize] = true;
+        }
+    }
+    for &o in outputs.iter() {
+        last[o as usize] = NEVER;
+        read[o as usize] = true;
+    }
+    let mut phys = vec![0u32; n_virtual];
+    let mut free: Vec<u32> = Vec::new();
+    let mut next = 1u32;
+    let mut alloc = |free: &mut Vec<u32>| {
+        free.pop().unwrap_or_else(|| {
+            next += 1;
+            next - 1
+        })
+    };
+    for seed in seeds.iter_mut() {
+        let p = alloc(&mut free);
+        phys[seed.0 as usize] = p;
+        seed.0 = p;
+    }
+    for (i, st) in steps.iter_mut().enumerate() {
+        let (a, b, dst) = (st.a as usize, st.b as usize, st.dst as usize);
+        st.a = phys[a];
+        st.b = phys[b];
+        // The step reads both operands before it writes: its destination may take the slot
+        // of an operand read here for the last time.
+        for v in [a, b] {
+            if v != 0 && last[v] == i && read[v] {
+                read[v] = false;
+                free.push(phys[v]);
+            }
+        }
+        let p = alloc(&mut free);
+        phys[dst] = p;
+        st.dst = p;
+        if !read[dst] {
+            // Never read (a dead end within this chunk): its slot is free again at once.
+            free.push(p);
+        }
+    }
+    for o in outputs.iter_mut() {
+        *o = phys[*o as usize];
+    }
+    next as usize
 }
 
 /// Which chunk and lane each variable gets: variables that the same nodes depend on share a
@@ -1434,25 +1631,53 @@ fn value_pass(
     }
 }
 
-/// One chunk's forward pass: seeds, then every step in order.
+/// One chunk's forward pass: seeds, then every step in order. Compiled a second time for
+/// AVX2 and chosen at run time where the processor has it: the same arithmetic (no
+/// contraction into fused multiply-adds, so bit-identical results) in two 256-bit registers
+/// instead of four 128-bit ones. AVX-512 (one register) measured slower on this machine's
+/// Xeon: the core's clock drops under 512-bit work and takes the rest of the call with it.
 #[inline(never)]
 fn forward_pass(chunk: &Chunk, parts: &[[f64; 2]], d: &mut [[f64; LANES]]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the processor supports the enabled feature (checked just above).
+        unsafe { forward_pass_avx2(chunk, parts, d) };
+        return;
+    }
+    forward_pass_body(chunk, parts, d)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn forward_pass_avx2(chunk: &Chunk, parts: &[[f64; 2]], d: &mut [[f64; LANES]]) {
+    forward_pass_body(chunk, parts, d)
+}
+
+#[inline(always)]
+fn forward_pass_body(chunk: &Chunk, parts: &[[f64; 2]], d: &mut [[f64; LANES]]) {
+    // The steps' indices were checked against these bounds when the chunk was built
+    // (`Chunk::check`); checking the two lengths here makes every index below in bounds.
+    assert!(d.len() >= chunk.slots && parts.len() >= chunk.nodes);
     d[0] = [0.0; LANES];
     for &(s, l) in &chunk.seeds {
         let mut e = [0.0; LANES];
         e[l as usize] = 1.0;
         d[s as usize] = e;
     }
-    let _ = chunk.slots;
     for st in &chunk.steps {
-        let [pa, pb] = parts[st.node as usize];
-        let da = d[st.a as usize];
-        let db = d[st.b as usize];
-        let mut r = [0.0; LANES];
-        for l in 0..LANES {
-            r[l] = pa * da[l] + pb * db[l];
+        // SAFETY: `st.a`, `st.b`, `st.dst` < `chunk.slots` ≤ `d.len()` and `st.node` <
+        // `chunk.nodes` ≤ `parts.len()` (checked at build and above). This loop is the
+        // tape's hot path; the four bounds checks were a third of its instructions.
+        unsafe {
+            let [pa, pb] = *parts.get_unchecked(st.node as usize);
+            let da = *d.get_unchecked(st.a as usize);
+            let db = *d.get_unchecked(st.b as usize);
+            let mut r = [0.0; LANES];
+            for l in 0..LANES {
+                r[l] = pa * da[l] + pb * db[l];
+            }
+            *d.get_unchecked_mut(st.dst as usize) = r;
         }
-        d[st.dst as usize] = r;
     }
 }
 
@@ -1589,6 +1814,33 @@ mod tests {
             assert_close(&j1, &j2, 1e-15);
         }
         assert_eq!(cache.variants(), 2);
+    }
+
+    /// A long chain of operations needs a handful of derivative slots, not one per node: a
+    /// slot is reused once its last reader has run.
+    struct Chain;
+    impl XuFunction<9, 0> for Chain {
+        type Output<S: Scalar> = SVector<S, 1>;
+        fn eval<S: Scalar>(&self, x: &SVector<S, 9>, _u: &SVector<S, 0>) -> SVector<S, 1> {
+            let mut y = x[0];
+            for k in 0..200 {
+                y = (y * x[k % 9]).sin() + x[(k + 4) % 9];
+            }
+            SVector::from([y])
+        }
+    }
+
+    #[test]
+    fn forward_slots_are_reused() {
+        let cache = TapeCache::new();
+        let x = SVector::<f64, 9>::from_fn(|i, _| 0.1 * i as f64 - 0.3);
+        let (v1, j1, v2, j2) = both(&Chain, &cache, &x, &SVector::zeros());
+        assert_close(&[v1], &[v2], 1e-15);
+        assert_close(&j1, &j2, 1e-12);
+        let tape = cache.tapes().next().unwrap();
+        assert!(tape.len() > 600, "{} nodes", tape.len());
+        // 9 seeds, the zero slot and a few in flight.
+        assert!(tape.slots() <= 16, "{} slots", tape.slots());
     }
 
     /// More structures than the cache holds: the caller is told to use dual numbers.
