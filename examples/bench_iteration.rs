@@ -2,7 +2,7 @@
 //!
 //! `cargo run --release --example bench_iteration -- [--modes-ahead 2,4] [--grid 0.01]
 //! [--threads 1,2] [--solver slq,fastslq] [--form adaptive,discrete] [--max-rollouts 0,2]
-//! [--repeats R]`
+//! [--repeats R] [--print-grid]`
 //!
 //! The MPC's problem: HyQ trotting from standing, the horizon ending `modes-ahead + 1` trot
 //! phases (0.4 s each) after `--t0` (the MPC's `horizon_end`; from `t0 = 0` with two modes
@@ -85,6 +85,36 @@ struct Args {
     /// line search finds nothing to gain when that solve stalled).
     #[arg(long, default_value_t = 0.05)]
     push: f64,
+    /// Print each configuration's time grid after the warm solve: per grid point the step to
+    /// the next, the mode, and the largest feedback gain on the contact forces and on the
+    /// joint velocities (where the grid is fine, and why).
+    #[arg(long)]
+    print_grid: bool,
+}
+
+/// The warm solve's grid with the policy's largest gains per input group (`--print-grid`).
+fn print_grid(policy: &ocs::Policy<24, 24>) {
+    let (times, gains, modes) = (policy.times(), policy.gains(), policy.modes());
+    println!(
+        "{:>4} {:>8} {:>7} {:>5} {:>10} {:>10}",
+        "k", "t", "dt", "mode", "max|K_λ|", "max|K_q̇|"
+    );
+    for k in 0..times.len() {
+        let dt = times.get(k + 1).map_or(0.0, |t| t - times[k]);
+        let g = &gains[k];
+        let largest = |rows: std::ops::Range<usize>| {
+            rows.flat_map(|i| (0..24).map(move |j| (i, j)))
+                .fold(0.0f64, |m, (i, j)| m.max(g[(i, j)].abs()))
+        };
+        println!(
+            "{k:>4} {:>8.4} {:>7.4} {:>5} {:>10.1} {:>10.1}",
+            times[k],
+            dt,
+            modes[k].0,
+            largest(0..12),
+            largest(12..24)
+        );
+    }
 }
 
 #[derive(Clone, Copy, Default)]
@@ -187,6 +217,9 @@ fn main() -> Result<(), Box<dyn Error>> {
         let warm = solver.solve_from(&problem, args.t0, &x0, Start::Operating(&operating))?;
         let (warm_status, warm_cost) = (warm.status, warm.cost);
         let policy = warm.policy.clone();
+        if args.print_grid {
+            print_grid(&policy);
+        }
         // Every timed solve starts from the same policy; FastSLQ's partitions from the last
         // solve's value function (after the first repeat, always the one of that policy's
         // nominal). The line-search cap applies to the timed (MPC) iterations only.

@@ -55,6 +55,9 @@ fn stats<F: XuFunction<24, 24>>(name: &str, f: &F, x: &SVector<f64, 24>, u: &SVe
             e.markowitz,
             e.jacobian_entries
         );
+        if std::env::args().any(|a| a == "--ops") {
+            println!("         {:?}", tape.histogram());
+        }
     }
 }
 
