@@ -44,8 +44,9 @@ use multipliers::{phr, Multipliers};
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 use rayon::prelude::*;
 use riccati::{ControllerUpdate, ProjectedLq, ProjectionFailure, RiccatiState};
-use rollout::{relaxed_barrier, rollout, Control, Horizon, Lagrangian, Rollout};
+use rollout::{relaxed_barrier, rollout, rollout_observed, Control, Horizon, Lagrangian, Rollout};
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 use thiserror::Error;
@@ -277,6 +278,9 @@ pub struct IterationLog {
     /// Whether the line search stopped at `line_search.max_rollouts` with step lengths left
     /// untried (a bounded iteration cost for the MPC).
     pub line_search_capped: bool,
+    /// Grid points whose LQ model was built while the warm start's rollout integrated
+    /// ([`SlqSettings::lq_during_rollout`]; 0 on one thread and after the first iteration).
+    pub lq_during_rollout: usize,
 }
 
 /// The result of a solve.
@@ -335,6 +339,13 @@ struct Workspace<const NX: usize, const NU: usize> {
     lq: Vec<LqPoint<NX, NU>>,
     /// One LQ point per solver thread, where the LQ phase builds the points it projects once.
     lq_scratch: Vec<Mutex<LqPoint<NX, NU>>>,
+    /// The warm start's grid points, handed from its rollout to the LQ model built meanwhile
+    /// ([`rollout_with_lq`]).
+    lq_at: Vec<Mutex<LqAt<NX, NU>>>,
+    /// The order in which the warm start's points became final, and which have their LQ
+    /// model ([`rollout_with_lq`]).
+    lq_queue: Mutex<Vec<usize>>,
+    lq_done: Vec<bool>,
     proj: Vec<ProjectedLq<NX, NU>>,
     /// Projection without the pinned inequalities, at points where some are pinned.
     proj_free: Vec<ProjectedLq<NX, NU>>,
@@ -379,6 +390,9 @@ impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
             candidate_failed: vec![false; n_cand],
             lq: Vec::new(),
             lq_scratch: Vec::new(),
+            lq_at: Vec::new(),
+            lq_queue: Mutex::new(Vec::new()),
+            lq_done: Vec::new(),
             proj: Vec::new(),
             proj_free: Vec::new(),
             pinned: Vec::new(),
@@ -747,17 +761,25 @@ where
     let horizon_start = terms(base, multipliers, state_al.then_some(rho), ineq_al);
     let horizon = &horizon_start;
     // The initial nominal and the policy that produced it (the solution's policy until a
-    // step is accepted).
+    // step is accepted); the leading points whose LQ model was built during its rollout.
+    let mut lq_ready = 0;
     match warm_start {
         Start::Policy(p) if !p.is_empty() => {
-            rollout(
-                sys,
-                horizon,
-                x0,
-                &Control::Policy(p),
-                settings,
-                &mut ws.nominal,
-            )?;
+            if settings.lq_during_rollout
+                && settings.hessian == HessianApproximation::GaussNewton
+                && rayon::current_num_threads() > 1
+            {
+                lq_ready = rollout_with_lq(sys, settings, horizon, x0, p, rho, ws)?;
+            } else {
+                rollout(
+                    sys,
+                    horizon,
+                    x0,
+                    &Control::Policy(p),
+                    settings,
+                    &mut ws.nominal,
+                )?;
+            }
             sol.policy.assign(p);
         }
         Start::Zero | Start::Policy(_) => {
@@ -809,10 +831,36 @@ where
             ws.pinned.push(0);
             ws.value.push(RiccatiState::default());
             ws.update.push(ControllerUpdate::default());
+            ws.lq_at.push(Mutex::new(LqAt::default()));
         }
         fastslq::locate(&mut ws.partitions, &ws.nominal.segment_starts, n);
         // A new nominal: the LQ model is to be computed.
         ws.lq_hamiltonian = None;
+        let mut lq_ms_ahead = 0.0;
+        let ready = std::mem::take(&mut lq_ready);
+        if ready > 0 {
+            // The warm start's rollout built the LQ model of its first points (Gauss-Newton,
+            // this iteration's ρ and multipliers): the rest now, on all threads.
+            let clock = Instant::now();
+            lq_step(
+                sys,
+                settings,
+                &ws.nominal.traj,
+                &ws.nominal.projected,
+                None,
+                false,
+                rho,
+                horizon.lagrangian,
+                &ws.lq_done,
+                &mut ws.lq[..n],
+                &ws.lq_scratch,
+                &mut ws.proj[..n],
+                &mut ws.proj_free[..n],
+                &mut ws.pinned[..n],
+            )?;
+            ws.lq_hamiltonian = Some(false);
+            lq_ms_ahead = clock.elapsed().as_secs_f64() * 1e3;
+        }
         let mut fallbacks = Fallbacks::default();
         // FastSLQ integrates its partitions at once from the previous value function (of the
         // previous iteration, or of the previous solve of a warm start); without one it sweeps
@@ -842,6 +890,7 @@ where
             &mut hamiltonian,
             &mut fallbacks,
         )?;
+        dir.lq_ms += lq_ms_ahead;
 
         // --- Phase 2: the step. An operating nominal is no rollout: any finite candidate
         // improves on it.
@@ -956,6 +1005,7 @@ where
             riccati_ms: dir.riccati_ms,
             line_search_ms,
             line_search_capped: search.capped,
+            lq_during_rollout: ready,
         });
         forward_ms = s.seconds * 1e3;
         forward_steps = s.stats.accepted;
@@ -1122,6 +1172,7 @@ where
                 operating,
                 rho,
                 horizon.lagrangian,
+                &[],
                 &mut ws.lq[..n],
                 &ws.lq_scratch,
                 &mut ws.proj[..n],
@@ -1473,6 +1524,7 @@ fn lq_step<Sys, const NX: usize, const NU: usize>(
     operating: bool,
     rho: f64,
     lagrangian: Option<Lagrangian<'_>>,
+    skip: &[bool],
     lq: &mut [LqPoint<NX, NU>],
     lq_scratch: &[Mutex<LqPoint<NX, NU>>],
     proj: &mut [ProjectedLq<NX, NU>],
@@ -1482,80 +1534,281 @@ fn lq_step<Sys, const NX: usize, const NU: usize>(
 where
     Sys: SwitchedSystem<NX, NU>,
 {
-    let barrier = settings.inequality.barrier();
-    // The discrete backward pass and its controller update work with W = ZZᵀ.
-    let low_rank = settings.backward_form == BackwardForm::Discrete;
-    {
-        lq.par_iter_mut()
-            .zip(proj.par_iter_mut())
-            .zip(proj_free.par_iter_mut().zip(pinned.par_iter_mut()))
-            .enumerate()
-            .try_for_each(|(k, ((lq_k, pj), (pj_free, pinned)))| {
-                let (t, mode) = (traj.times[k], traj.modes[k]);
-                let (x, u) = (&traj.states[k], &traj.inputs[k]);
-                let projected_here = k < projected.len() && projected[k];
-                // The LQ data of a point is read once, by the projection below, except where
-                // inequalities may be pinned (the controller update reads them again): build
-                // it in this thread's scratch point, which stays in cache, instead of the
-                // point's own ~50 kB (HyQ) that the model would first zero in memory. A
-                // scratch point already taken (a model that runs rayon inside `lq_model`)
-                // falls back to the point's own storage; the results are the same.
-                let slot = rayon::current_thread_index().unwrap_or(0) % lq_scratch.len();
-                let mut scratch = (!projected_here)
-                    .then(|| lq_scratch[slot].try_lock().ok())
-                    .flatten();
-                let lq = match scratch.as_deref_mut() {
-                    Some(s) => s,
-                    None => lq_k,
-                };
-                sys.lq_model(mode, t, x, u, lq)?;
-                if let Some((mu, delta)) = barrier {
-                    add_barrier(lq, mu, delta);
-                }
-                if let Some(al) = &lagrangian {
-                    add_lagrangian_terms(lq, al, traj.mode_ends[k]);
-                }
-                if let Some(v) = costate {
-                    add_costate_curvature(sys, lq, &v.gradient_at(t, x), x, u);
-                }
-                if !lq_is_finite(lq) {
-                    return Err(SolverError::NonFiniteModel { t, mode });
-                }
-                let failure = |f| match f {
-                    ProjectionFailure::InputCost => {
-                        SolverError::InputCostNotPositiveDefinite { t, mode }
-                    }
-                    ProjectionFailure::Constraints => {
-                        SolverError::SingularConstraintJacobian { t, mode }
-                    }
-                };
-                *pinned = 0;
-                if projected_here {
-                    pj_free.project(lq, rho).map_err(failure)?;
-                    *pinned = pin_active_inequalities(lq);
-                    if *pinned == 0 || pj.project(lq, rho).is_err() {
-                        // Dependent on the equalities already there: do not pin.
-                        lq.state_input_eq.count -= *pinned;
-                        *pinned = 0;
-                        pj.clone_from(pj_free);
-                    }
-                } else {
-                    pj.project(lq, rho).map_err(failure)?;
-                }
-                if low_rank {
-                    pj.factor_w();
-                    if *pinned > 0 {
-                        pj_free.factor_w();
-                    }
-                }
-                if operating {
-                    // The operating nominal stands still: dx̄/dt = 0, so the bias is f itself.
-                    pj.bias = lq.flow.value;
-                    pj_free.bias = lq.flow.value;
-                }
-                Ok(())
-            })
+    let how = LqHow::new(settings, costate, operating, rho, lagrangian);
+    lq.par_iter_mut()
+        .zip(proj.par_iter_mut())
+        .zip(proj_free.par_iter_mut().zip(pinned.par_iter_mut()))
+        .enumerate()
+        .try_for_each(|(k, ((lq_k, pj), (pj_free, pinned)))| {
+            if skip.get(k).copied().unwrap_or(false) {
+                // Built during the warm start's rollout.
+                return Ok(());
+            }
+            let at = LqAt {
+                t: traj.times[k],
+                mode: traj.modes[k],
+                x: traj.states[k],
+                u: traj.inputs[k],
+                projected: k < projected.len() && projected[k],
+                mode_end: traj.mode_ends[k],
+            };
+            lq_point(sys, &how, &at, lq_k, lq_scratch, pj, pj_free, pinned)
+        })
+}
+
+/// What every point of one LQ phase shares.
+struct LqHow<'a, const NX: usize> {
+    barrier: Option<(f64, f64)>,
+    lagrangian: Option<Lagrangian<'a>>,
+    costate: Option<&'a ValueFunction<NX>>,
+    operating: bool,
+    rho: f64,
+    /// The discrete backward pass and its controller update work with `W = ZZᵀ`.
+    low_rank: bool,
+}
+
+impl<'a, const NX: usize> LqHow<'a, NX> {
+    fn new(
+        settings: &SlqSettings,
+        costate: Option<&'a ValueFunction<NX>>,
+        operating: bool,
+        rho: f64,
+        lagrangian: Option<Lagrangian<'a>>,
+    ) -> Self {
+        LqHow {
+            barrier: settings.inequality.barrier(),
+            lagrangian,
+            costate,
+            operating,
+            rho,
+            low_rank: settings.backward_form == BackwardForm::Discrete,
+        }
     }
+}
+
+/// A grid point of the nominal, by value (the pipelined LQ phase reads it while the rollout
+/// goes on writing the trajectory).
+#[derive(Clone, Copy, Debug)]
+struct LqAt<const NX: usize, const NU: usize> {
+    t: f64,
+    mode: Mode,
+    x: SVector<f64, NX>,
+    u: SVector<f64, NU>,
+    /// The rollout projected this point's input onto the inequalities.
+    projected: bool,
+    /// A mode ends at this point.
+    mode_end: bool,
+}
+
+impl<const NX: usize, const NU: usize> Default for LqAt<NX, NU> {
+    fn default() -> Self {
+        LqAt {
+            t: 0.0,
+            mode: Mode(0),
+            x: SVector::zeros(),
+            u: SVector::zeros(),
+            projected: false,
+            mode_end: false,
+        }
+    }
+}
+
+/// The LQ model of one grid point and its projection (the body of [`lq_step`]).
+#[allow(clippy::too_many_arguments)]
+fn lq_point<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    how: &LqHow<'_, NX>,
+    at: &LqAt<NX, NU>,
+    lq_k: &mut LqPoint<NX, NU>,
+    lq_scratch: &[Mutex<LqPoint<NX, NU>>],
+    pj: &mut ProjectedLq<NX, NU>,
+    pj_free: &mut ProjectedLq<NX, NU>,
+    pinned: &mut usize,
+) -> Result<(), SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let LqAt {
+        t,
+        mode,
+        ref x,
+        ref u,
+        projected: projected_here,
+        mode_end,
+    } = *at;
+    let rho = how.rho;
+    // The LQ data of a point is read once, by the projection below, except where
+    // inequalities may be pinned (the controller update reads them again): build it in this
+    // thread's scratch point, which stays in cache, instead of the point's own ~50 kB (HyQ)
+    // that the model would first zero in memory. A scratch point already taken (a model
+    // that runs rayon inside `lq_model`) falls back to the point's own storage; the results
+    // are the same.
+    let slot = rayon::current_thread_index().unwrap_or(0) % lq_scratch.len();
+    let mut scratch = (!projected_here)
+        .then(|| lq_scratch[slot].try_lock().ok())
+        .flatten();
+    let lq = match scratch.as_deref_mut() {
+        Some(s) => s,
+        None => lq_k,
+    };
+    sys.lq_model(mode, t, x, u, lq)?;
+    if let Some((mu, delta)) = how.barrier {
+        add_barrier(lq, mu, delta);
+    }
+    if let Some(al) = &how.lagrangian {
+        add_lagrangian_terms(lq, al, mode_end);
+    }
+    if let Some(v) = how.costate {
+        add_costate_curvature(sys, lq, &v.gradient_at(t, x), x, u);
+    }
+    if !lq_is_finite(lq) {
+        return Err(SolverError::NonFiniteModel { t, mode });
+    }
+    let failure = |f| match f {
+        ProjectionFailure::InputCost => SolverError::InputCostNotPositiveDefinite { t, mode },
+        ProjectionFailure::Constraints => SolverError::SingularConstraintJacobian { t, mode },
+    };
+    *pinned = 0;
+    if projected_here {
+        pj_free.project(lq, rho).map_err(failure)?;
+        *pinned = pin_active_inequalities(lq);
+        if *pinned == 0 || pj.project(lq, rho).is_err() {
+            // Dependent on the equalities already there: do not pin.
+            lq.state_input_eq.count -= *pinned;
+            *pinned = 0;
+            pj.clone_from(pj_free);
+        }
+    } else {
+        pj.project(lq, rho).map_err(failure)?;
+    }
+    if how.low_rank {
+        pj.factor_w();
+        if *pinned > 0 {
+            pj_free.factor_w();
+        }
+    }
+    if how.operating {
+        // The operating nominal stands still: dx̄/dt = 0, so the bias is f itself.
+        pj.bias = lq.flow.value;
+        pj_free.bias = lq.flow.value;
+    }
+    Ok(())
+}
+
+/// The warm start's rollout, with the LQ model of its grid points built meanwhile on another
+/// thread of the pool (the rollout itself is sequential and leaves the other threads idle).
+/// Marks in `ws.lq_done` the points whose LQ model, projection and pinned rows are built,
+/// exactly as [`lq_step`] builds them (the same function per point, so the same numbers),
+/// and returns how many; the LQ phase does the others. Points beyond the workspace's storage
+/// (a grid longer than any before) and every point after a failed one are left to the LQ
+/// phase, which then reports the failure itself.
+///
+/// `rayon::join` of the rollout and one consumer, which takes the points in the order they
+/// become final ([`rollout_observed`]) from a queue with its storage in the workspace: no
+/// allocation. The consumer stops as soon as the rollout ends, so that the remaining points
+/// are shared by all threads.
+#[allow(clippy::too_many_arguments)]
+fn rollout_with_lq<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    settings: &SlqSettings,
+    horizon: &Horizon<'_, NX>,
+    x0: &SVector<f64, NX>,
+    policy: &Policy<NX, NU>,
+    rho: f64,
+    ws: &mut Workspace<NX, NU>,
+) -> Result<usize, SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let how = LqHow::new(settings, None, false, rho, horizon.lagrangian);
+    let Workspace {
+        nominal,
+        lq,
+        lq_scratch,
+        lq_at,
+        lq_queue,
+        lq_done,
+        proj,
+        proj_free,
+        pinned,
+        ..
+    } = ws;
+    while lq_scratch.len() < rayon::current_num_threads() {
+        lq_scratch.push(Mutex::new(sys.create_lq_point()));
+    }
+    let cap = lq_at.len();
+    lq_done.clear();
+    lq_done.resize(cap, false);
+    let queue = lq_queue.get_mut().unwrap_or_else(|e| e.into_inner());
+    queue.clear();
+    queue.reserve(cap);
+    let (lq_at, lq_scratch, lq_queue) = (&lq_at[..], &lq_scratch[..], &*lq_queue);
+    let finished = AtomicBool::new(false);
+    /// Marks the rollout finished however it ends (a panic included: the consumer would
+    /// otherwise wait for ever).
+    struct Finish<'a>(&'a AtomicBool);
+    impl Drop for Finish<'_> {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::Release);
+        }
+    }
+    let lock = |m: &Mutex<Vec<usize>>| m.lock().unwrap_or_else(|e| e.into_inner()).len();
+    let (rolled, done) = rayon::join(
+        || {
+            let _finish = Finish(&finished);
+            rollout_observed(
+                sys,
+                horizon,
+                x0,
+                &Control::Policy(policy),
+                settings,
+                nominal,
+                |traj, projected, k| {
+                    if k < cap {
+                        *lq_at[k].lock().unwrap_or_else(|e| e.into_inner()) = LqAt {
+                            t: traj.times[k],
+                            mode: traj.modes[k],
+                            x: traj.states[k],
+                            u: traj.inputs[k],
+                            projected: projected[k],
+                            mode_end: traj.mode_ends[k],
+                        };
+                        // Within the capacity reserved above: no allocation.
+                        lq_queue.lock().unwrap_or_else(|e| e.into_inner()).push(k);
+                    }
+                },
+            )
+        },
+        || {
+            let mut taken = 0;
+            while !finished.load(Ordering::Acquire) {
+                if taken == lock(lq_queue) {
+                    std::thread::yield_now();
+                    continue;
+                }
+                let k = lq_queue.lock().unwrap_or_else(|e| e.into_inner())[taken];
+                taken += 1;
+                let at = *lq_at[k].lock().unwrap_or_else(|e| e.into_inner());
+                let ok = lq_point(
+                    sys,
+                    &how,
+                    &at,
+                    &mut lq[k],
+                    lq_scratch,
+                    &mut proj[k],
+                    &mut proj_free[k],
+                    &mut pinned[k],
+                );
+                if ok.is_err() {
+                    break;
+                }
+                lq_done[k] = true;
+            }
+            lq_done.iter().filter(|&&d| d).count()
+        },
+    );
+    rolled?;
+    Ok(done)
 }
 
 /// Adds `∇²(λᵀf)` to the cost's Hessian where the model provides it and `R` stays positive
@@ -1804,6 +2057,7 @@ mod tests {
                     false,
                     0.0,
                     None,
+                    &[],
                     &mut lq,
                     scratch,
                     &mut proj,

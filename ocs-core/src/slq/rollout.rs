@@ -383,6 +383,26 @@ pub(crate) fn rollout<Sys, const NX: usize, const NU: usize>(
 where
     Sys: SwitchedSystem<NX, NU>,
 {
+    rollout_observed(sys, horizon, x0, control, settings, ro, |_, _, _| {})
+}
+
+/// [`rollout`], calling `finished(traj, projected, k)` once for every grid point `k`, as soon
+/// as it is final (state, input, projection flag, `mode_ends`): the solver starts its LQ model
+/// while the rollout goes on. An interior point whose input the integrator's last stage gave
+/// is final when recorded; the others (a segment's first point, its last, and any input
+/// computed again) when their segment ends.
+pub(crate) fn rollout_observed<Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    horizon: &Horizon<'_, NX>,
+    x0: &SVector<f64, NX>,
+    control: &Control<'_, NX, NU>,
+    settings: &SlqSettings,
+    ro: &mut Rollout<NX, NU>,
+    mut finished: impl FnMut(&Trajectory<NX, NU>, &[bool], usize),
+) -> Result<(), SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
     let start = std::time::Instant::now();
     let Rollout {
         traj,
@@ -490,6 +510,10 @@ where
             if same {
                 traj.push(t, y.x, last.u, mode, false);
                 projected.push(last.projected);
+                if t < b {
+                    // Final: neither the segment's end nor an input to compute again.
+                    finished(traj, projected, traj.len() - 1);
+                }
             } else {
                 traj.push(t, y.x, SVector::zeros(), mode, false);
                 projected.push(false);
@@ -531,6 +555,12 @@ where
         }
         if switch_at_end {
             terminal += sys.terminal_cost(mode, b, &y.x);
+        }
+        for k in first..=last {
+            // The points not announced while recording (see there).
+            if traj.times[k] >= b || pending.contains(&k) {
+                finished(traj, projected, k);
+            }
         }
     }
     if let Some(v) = horizon.final_value {

@@ -277,6 +277,11 @@ pub struct SlqSettings {
     /// Continuous (adaptive) or discrete solution of the Riccati-like equations. Default
     /// adaptive.
     pub backward_form: BackwardForm,
+    /// With more than one thread and Gauss-Newton curvature: build the LQ model of the warm
+    /// start's grid points on another thread while its rollout integrates the following
+    /// modes. The same results; the iteration log's `lq_ms` is then the LQ time left after
+    /// the rollout. Default true.
+    pub lq_during_rollout: bool,
 }
 
 impl Default for SlqSettings {
@@ -304,6 +309,7 @@ impl Default for SlqSettings {
             threads: 0,
             time_limit: None,
             backward_form: BackwardForm::Adaptive,
+            lq_during_rollout: true,
         }
     }
 }
