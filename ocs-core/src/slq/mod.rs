@@ -346,6 +346,8 @@ struct Workspace<const NX: usize, const NU: usize> {
     /// model ([`rollout_with_lq`]).
     lq_queue: Mutex<Vec<usize>>,
     lq_done: Vec<bool>,
+    /// `lq_done` holds for the current nominal (until its LQ phase has run).
+    lq_overlapped: bool,
     proj: Vec<ProjectedLq<NX, NU>>,
     /// Projection without the pinned inequalities, at points where some are pinned.
     proj_free: Vec<ProjectedLq<NX, NU>>,
@@ -393,6 +395,7 @@ impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
             lq_at: Vec::new(),
             lq_queue: Mutex::new(Vec::new()),
             lq_done: Vec::new(),
+            lq_overlapped: false,
             proj: Vec::new(),
             proj_free: Vec::new(),
             pinned: Vec::new(),
@@ -836,31 +839,10 @@ where
         fastslq::locate(&mut ws.partitions, &ws.nominal.segment_starts, n);
         // A new nominal: the LQ model is to be computed.
         ws.lq_hamiltonian = None;
-        let mut lq_ms_ahead = 0.0;
+        // The warm start's rollout built the LQ model of some points (Gauss-Newton, this
+        // iteration's ρ and multipliers): the LQ phase skips those.
         let ready = std::mem::take(&mut lq_ready);
-        if ready > 0 {
-            // The warm start's rollout built the LQ model of its first points (Gauss-Newton,
-            // this iteration's ρ and multipliers): the rest now, on all threads.
-            let clock = Instant::now();
-            lq_step(
-                sys,
-                settings,
-                &ws.nominal.traj,
-                &ws.nominal.projected,
-                None,
-                false,
-                rho,
-                horizon.lagrangian,
-                &ws.lq_done,
-                &mut ws.lq[..n],
-                &ws.lq_scratch,
-                &mut ws.proj[..n],
-                &mut ws.proj_free[..n],
-                &mut ws.pinned[..n],
-            )?;
-            ws.lq_hamiltonian = Some(false);
-            lq_ms_ahead = clock.elapsed().as_secs_f64() * 1e3;
-        }
+        ws.lq_overlapped = ready > 0;
         let mut fallbacks = Fallbacks::default();
         // FastSLQ integrates its partitions at once from the previous value function (of the
         // previous iteration, or of the previous solve of a warm start); without one it sweeps
@@ -890,7 +872,6 @@ where
             &mut hamiltonian,
             &mut fallbacks,
         )?;
-        dir.lq_ms += lq_ms_ahead;
 
         // --- Phase 2: the step. An operating nominal is no rollout: any finite candidate
         // improves on it.
@@ -1172,7 +1153,7 @@ where
                 operating,
                 rho,
                 horizon.lagrangian,
-                &[],
+                if ws.lq_overlapped { &ws.lq_done } else { &[] },
                 &mut ws.lq[..n],
                 &ws.lq_scratch,
                 &mut ws.proj[..n],
@@ -1180,6 +1161,7 @@ where
                 &mut ws.pinned[..n],
             )?;
             lq_ms += clock.elapsed().as_secs_f64() * 1e3;
+            ws.lq_overlapped = false;
             lq_for = Some(*hamiltonian);
             ws.lq_hamiltonian = lq_for;
         }
