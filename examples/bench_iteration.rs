@@ -2,7 +2,7 @@
 //!
 //! `cargo run --release --example bench_iteration -- [--modes-ahead 2,4] [--grid 0.01]
 //! [--threads 1,2] [--solver slq,fastslq] [--form adaptive,discrete] [--max-rollouts 0,2]
-//! [--repeats R] [--print-grid]`
+//! [--repeats R] [--print-grid] [--walking]`
 //!
 //! The MPC's problem: HyQ trotting from standing, the horizon ending `modes-ahead + 1` trot
 //! phases (0.4 s each) after `--t0` (the MPC's `horizon_end`; from `t0 = 0` with two modes
@@ -20,7 +20,7 @@
 //! solves start from the standing state pushed sideways by `--push` (see there).
 
 use clap::{Parser, ValueEnum};
-use ocs::models::legged::Hyq;
+use ocs::models::legged::{Hyq, HyqSettings};
 use ocs::slq::BackwardForm;
 use ocs::{BackwardPass, IterationLog, Mode, Slq, SlqSettings, Start};
 use std::error::Error;
@@ -90,6 +90,10 @@ struct Args {
     /// joint velocities (where the grid is fine, and why).
     #[arg(long)]
     print_grid: bool,
+    /// The MPC's model (`HyqSettings::walking()`: swing-foot tracking and the stance load
+    /// ramp, as in `hyq_mpc.toml`) instead of the paper's.
+    #[arg(long)]
+    walking: bool,
 }
 
 /// The warm solve's grid with the policy's largest gains per input group (`--print-grid`).
@@ -147,7 +151,11 @@ fn stat(v: &mut [f64]) -> (f64, f64) {
 
 fn main() -> Result<(), Box<dyn Error>> {
     let args = Args::parse();
-    let hyq = Hyq::default();
+    let hyq = if args.walking {
+        Hyq::with_settings(HyqSettings::walking())?
+    } else {
+        Hyq::default()
+    };
     let x0 = hyq.standing_state();
     let operating = |_t: f64, mode: Mode| hyq.gravity_compensating_input(mode);
     println!(
