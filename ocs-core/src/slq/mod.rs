@@ -768,9 +768,11 @@ where
     let mut lq_ready = 0;
     match warm_start {
         Start::Policy(p) if !p.is_empty() => {
+            // (No storage yet on a solver's first solve: nothing to overlap.)
             if settings.lq_during_rollout
                 && settings.hessian == HessianApproximation::GaussNewton
                 && rayon::current_num_threads() > 1
+                && !ws.lq_at.is_empty()
             {
                 lq_ready = rollout_with_lq(sys, settings, horizon, x0, p, rho, ws)?;
             } else {
