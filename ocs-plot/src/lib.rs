@@ -210,9 +210,15 @@ pub fn figure(path: &Path, fig: &Figure) -> Result<(), PlotError> {
             }
         }
     }
-    let (x0, mut x1) = fig.x_range.unwrap_or(x_range);
+    let (mut x0, mut x1) = fig.x_range.unwrap_or(x_range);
     if !(x0.is_finite() && x1.is_finite()) {
         return Err(err(&"no finite points"));
+    }
+    if fig.x_range.is_none() && fig.panels.iter().any(|p| p.equal_aspect) {
+        // A path (not a time axis) that ends on the frame reads as cut off: leave a margin,
+        // as the y range has.
+        let pad = (x1 - x0) * 0.05;
+        (x0, x1) = (x0 - pad, x1 + pad);
     }
     if x1 <= x0 {
         x1 = x0 + 1.0;
