@@ -339,12 +339,9 @@ struct Workspace<const NX: usize, const NU: usize> {
     lq: Vec<LqPoint<NX, NU>>,
     /// One LQ point per solver thread, where the LQ phase builds the points it projects once.
     lq_scratch: Vec<Mutex<LqPoint<NX, NU>>>,
-    /// The warm start's grid points, handed from its rollout to the LQ model built meanwhile
-    /// ([`rollout_with_lq`]).
-    lq_at: Vec<Mutex<LqAt<NX, NU>>>,
-    /// The order in which the warm start's points became final, and which have their LQ
-    /// model ([`rollout_with_lq`]).
-    lq_queue: Mutex<Vec<usize>>,
+    /// The warm start's grid points in the order they became final, handed from its rollout
+    /// to the LQ model built meanwhile, and which have their LQ model ([`rollout_with_lq`]).
+    lq_queue: Mutex<Vec<(usize, LqAt<NX, NU>)>>,
     lq_done: Vec<bool>,
     /// `lq_done` holds for the current nominal (until its LQ phase has run).
     lq_overlapped: bool,
@@ -392,7 +389,6 @@ impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
             candidate_failed: vec![false; n_cand],
             lq: Vec::new(),
             lq_scratch: Vec::new(),
-            lq_at: Vec::new(),
             lq_queue: Mutex::new(Vec::new()),
             lq_done: Vec::new(),
             lq_overlapped: false,
@@ -772,7 +768,7 @@ where
             if settings.lq_during_rollout
                 && settings.hessian == HessianApproximation::GaussNewton
                 && rayon::current_num_threads() > 1
-                && !ws.lq_at.is_empty()
+                && !ws.lq.is_empty()
             {
                 lq_ready = rollout_with_lq(sys, settings, horizon, x0, p, rho, ws)?;
             } else {
@@ -836,7 +832,6 @@ where
             ws.pinned.push(0);
             ws.value.push(RiccatiState::default());
             ws.update.push(ControllerUpdate::default());
-            ws.lq_at.push(Mutex::new(LqAt::default()));
         }
         fastslq::locate(&mut ws.partitions, &ws.nominal.segment_starts, n);
         // A new nominal: the LQ model is to be computed.
@@ -1584,19 +1579,6 @@ struct LqAt<const NX: usize, const NU: usize> {
     mode_end: bool,
 }
 
-impl<const NX: usize, const NU: usize> Default for LqAt<NX, NU> {
-    fn default() -> Self {
-        LqAt {
-            t: 0.0,
-            mode: Mode(0),
-            x: SVector::zeros(),
-            u: SVector::zeros(),
-            projected: false,
-            mode_end: false,
-        }
-    }
-}
-
 /// The LQ model of one grid point and its projection (the body of [`lq_step`]).
 #[allow(clippy::too_many_arguments)]
 fn lq_point<Sys, const NX: usize, const NU: usize>(
@@ -1709,7 +1691,6 @@ where
         nominal,
         lq,
         lq_scratch,
-        lq_at,
         lq_queue,
         lq_done,
         proj,
@@ -1720,13 +1701,14 @@ where
     while lq_scratch.len() < rayon::current_num_threads() {
         lq_scratch.push(Mutex::new(sys.create_lq_point()));
     }
-    let cap = lq_at.len();
+    let cap = lq.len();
     lq_done.clear();
     lq_done.resize(cap, false);
-    let queue = lq_queue.get_mut().unwrap_or_else(|e| e.into_inner());
-    queue.clear();
-    queue.reserve(cap);
-    let (lq_at, lq_scratch, lq_queue) = (&lq_at[..], &lq_scratch[..], &*lq_queue);
+    let storage = lq_queue.get_mut().unwrap_or_else(|e| e.into_inner());
+    storage.clear();
+    storage.reserve(cap);
+    let (lq_scratch, lq_queue) = (&lq_scratch[..], &*lq_queue);
+    let queue = || lq_queue.lock().unwrap_or_else(|e| e.into_inner());
     let finished = AtomicBool::new(false);
     /// Marks the rollout finished however it ends (a panic included: the consumer would
     /// otherwise wait for ever).
@@ -1736,7 +1718,6 @@ where
             self.0.store(true, Ordering::Release);
         }
     }
-    let lock = |m: &Mutex<Vec<usize>>| m.lock().unwrap_or_else(|e| e.into_inner()).len();
     let (rolled, done) = rayon::join(
         || {
             let _finish = Finish(&finished);
@@ -1749,7 +1730,7 @@ where
                 nominal,
                 |traj, projected, k| {
                     if k < cap {
-                        *lq_at[k].lock().unwrap_or_else(|e| e.into_inner()) = LqAt {
+                        let at = LqAt {
                             t: traj.times[k],
                             mode: traj.modes[k],
                             x: traj.states[k],
@@ -1758,7 +1739,7 @@ where
                             mode_end: traj.mode_ends[k],
                         };
                         // Within the capacity reserved above: no allocation.
-                        lq_queue.lock().unwrap_or_else(|e| e.into_inner()).push(k);
+                        queue().push((k, at));
                     }
                 },
             )
@@ -1766,13 +1747,11 @@ where
         || {
             let mut taken = 0;
             while !finished.load(Ordering::Acquire) {
-                if taken == lock(lq_queue) {
+                let Some((k, at)) = queue().get(taken).copied() else {
                     std::thread::yield_now();
                     continue;
-                }
-                let k = lq_queue.lock().unwrap_or_else(|e| e.into_inner())[taken];
+                };
                 taken += 1;
-                let at = *lq_at[k].lock().unwrap_or_else(|e| e.into_inner());
                 let ok = lq_point(
                     sys,
                     &how,
