@@ -31,7 +31,11 @@ fn a_plans_phase_times_are_its_solves_and_fit_in_the_call() {
             "{sum} ms of phases in a {} ms call",
             plan.solve_ms
         );
-        // The phases are most of the call (the rest: horizon, terminal value, warm start).
-        assert!(sum > 0.5 * plan.solve_ms, "{sum} of {}", plan.solve_ms);
+        // The phases are most of a warm call (the rest: horizon, terminal value, warm start).
+        // Not of the first: it also builds the solver's workspace, whose first touch (page
+        // faults, perf) is ~40 % of its ~35 ms here; under load the share crossed one half.
+        if k > 0 {
+            assert!(sum > 0.5 * plan.solve_ms, "{sum} of {}", plan.solve_ms);
+        }
     }
 }
