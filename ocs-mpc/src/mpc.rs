@@ -658,21 +658,6 @@ where
         let slot = free_plan(&mut self.pool, &mut self.evict);
         let plan = Arc::get_mut(&mut self.pool[slot])
             .unwrap_or_else(|| unreachable!("free_plan returns a plan held only by the pool"));
-        plan.policy.assign(&sol.policy);
-        plan.policy_end = if lqr_terminal {
-            let end = tf + self.settings.terminal.tail_s;
-            append_lqr_tail(
-                &mut plan.policy,
-                &self.laws,
-                &self.problem.system,
-                tf,
-                end,
-                &mut self.tail_schedule,
-            )
-            .ok_or(MpcError::NonFinitePlan { t })?
-        } else {
-            tf
-        };
         plan.trajectory.assign(&sol.trajectory);
         plan.call = call;
         plan.t0 = t;
@@ -688,6 +673,22 @@ where
         plan.fallbacks = last_it.fallbacks;
         plan.lqr_terminal = lqr_terminal;
         plan.phase_ms = PhaseMs::of(&sol.iterations);
+        // The policy last: handed over without a copy, it ends the borrow of the solution.
+        self.solver.take_policy(&mut plan.policy);
+        plan.policy_end = if lqr_terminal {
+            let end = tf + self.settings.terminal.tail_s;
+            append_lqr_tail(
+                &mut plan.policy,
+                &self.laws,
+                &self.problem.system,
+                tf,
+                end,
+                &mut self.tail_schedule,
+            )
+            .ok_or(MpcError::NonFinitePlan { t })?
+        } else {
+            tf
+        };
         plan.solve_ms = clock.elapsed().as_secs_f64() * 1e3;
         if !plan.is_finite() {
             return Err(MpcError::NonFinitePlan { t });
@@ -819,7 +820,14 @@ where
     if prev.policy.is_empty() {
         return false;
     }
-    solved.assign_prefix(&prev.policy, points_until(&prev.policy, prev.tf));
+    let n = points_until(&prev.policy, prev.tf);
+    // Between the calls that append a mode the solved part covers the new horizon: copied
+    // once, straight into `warm`.
+    if prev.policy.times()[n.min(prev.policy.len()) - 1] >= problem.final_time() - 1e-12 {
+        warm.assign_prefix(&prev.policy, n);
+        return true;
+    }
+    solved.assign_prefix(&prev.policy, n);
     extend_policy_into(solved, &prev.trajectory, problem, warm)
 }
 

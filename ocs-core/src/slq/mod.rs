@@ -530,6 +530,19 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         self.solved.then_some(&self.solution)
     }
 
+    /// Moves the last solution's policy into `into` without copying it: the two trade
+    /// storage, so `into`'s old buffers serve the next solve, and the solution's policy is
+    /// empty afterwards (the rest of the solution stays). How the MPC hands each new plan
+    /// over: a HyQ policy is ~0.4 MB, and copying it was a visible share of a call.
+    pub fn take_policy(&mut self, into: &mut Policy<NX, NU>) {
+        std::mem::swap(&mut self.solution.policy, into);
+        self.solution.policy.clear();
+        // Each side keeps the larger room (a copy would have passed it on too): no buffer of
+        // the cycle is left too small for what the next solve or hand-over writes.
+        self.solution.policy.reserve_like(into);
+        into.reserve_like(&self.solution.policy);
+    }
+
     /// Solves `problem` from `(t0, x0)` to its final time, starting from `warm_start` (for
     /// instance a previous solution's policy) or from `u = 0`.
     ///
@@ -762,6 +775,11 @@ where
     // The initial nominal and the policy that produced it (the solution's policy until a
     // step is accepted); the leading points whose LQ model was built during its rollout.
     let mut lq_ready = 0;
+    // A warm start's policy is the solution's until a step is accepted; it is copied into
+    // `sol.policy` only when something reads it there (the end of a solve without a step, a
+    // multiplier update's rollout): in the MPC almost every call takes a step, and the copy of
+    // a HyQ policy (~0.4 MB) is a visible share of a call.
+    let mut start_policy: Option<&Policy<NX, NU>> = None;
     match warm_start {
         Start::Policy(p) if !p.is_empty() => {
             // (No storage yet on a solver's first solve: nothing to overlap.)
@@ -781,7 +799,8 @@ where
                     &mut ws.nominal,
                 )?;
             }
-            sol.policy.assign(p);
+            // Copied into the solution only if no step replaces it (see `start_policy`).
+            start_policy = Some(p);
         }
         Start::Zero | Start::Policy(_) => {
             rollout(sys, horizon, x0, &Control::Zero, settings, &mut ws.nominal)?;
@@ -955,6 +974,7 @@ where
                 projection,
             );
             std::mem::swap(&mut ws.nominal, &mut ws.candidates[c]);
+            start_policy = None;
         }
         let s = ws.nominal.summary;
         let merit = s.merit(rho, w_merit);
@@ -1043,6 +1063,7 @@ where
             }
             last_violation = violation;
             let hz = terms(base, multipliers, state_al.then_some(rho), ineq_al);
+            adopt_start_policy(&mut start_policy, &mut sol.policy, projection);
             rollout(
                 sys,
                 &hz,
@@ -1061,6 +1082,7 @@ where
             rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
         }
     }
+    adopt_start_policy(&mut start_policy, &mut sol.policy, projection);
     let s = ws.nominal.summary;
     sol.status = status;
     sol.cost = s.cost;
@@ -1070,6 +1092,18 @@ where
     sol.ise_inequality = s.ise3;
     sol.trajectory.assign(&ws.nominal.traj);
     Ok(())
+}
+
+/// Copies a warm start's policy into the solution where no step has replaced it yet.
+fn adopt_start_policy<const NX: usize, const NU: usize>(
+    start: &mut Option<&Policy<NX, NU>>,
+    policy: &mut Policy<NX, NU>,
+    projection: InputProjection,
+) {
+    if let Some(p) = start.take() {
+        policy.assign(p);
+        policy.set_projection(projection);
+    }
 }
 
 fn out_of_time(settings: &SlqSettings, clock: &Instant) -> bool {

@@ -495,6 +495,20 @@ impl<const NX: usize, const NU: usize> Policy<NX, NU> {
         self.assign_prefix(other, other.len());
     }
 
+    /// Grows the storage to at least `other`'s capacity (the contents stay): buffers that trade
+    /// places keep the room the largest policy needed, as [`assign`](Self::assign) passes it on,
+    /// so that a cycle of them stops allocating once every size has been seen.
+    pub fn reserve_like(&mut self, other: &Self) {
+        fn room<T>(dst: &mut Vec<T>, src: &Vec<T>) {
+            dst.reserve(src.capacity().saturating_sub(dst.len()));
+        }
+        room(&mut self.times, &other.times);
+        room(&mut self.feedforward, &other.feedforward);
+        room(&mut self.gains, &other.gains);
+        room(&mut self.modes, &other.modes);
+        room(&mut self.reference, &other.reference);
+    }
+
     /// Replaces the contents with the first `n` grid points of `other` (all of them if it
     /// has fewer) and its projection, reusing storage, with at least `other`'s capacity.
     pub fn assign_prefix(&mut self, other: &Self, n: usize) {
