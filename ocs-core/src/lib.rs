@@ -38,7 +38,7 @@ pub mod __private {
 
     /// Kernels the benchmarks time on their own; not a stable API.
     pub mod bench {
-        use crate::slq::backward::discrete::{discrete_step, DiscreteScratch, ReducedLq};
+        use crate::slq::backward::discrete::{segment_step, DiscreteScratch, ReducedLq};
         use crate::slq::riccati::{ProjectedLq, RiccatiState};
 
         /// One segment of the discrete backward pass (`BackwardForm::Discrete`), as the solver
@@ -69,10 +69,7 @@ pub mod __private {
                 h: f64,
                 y: &mut RiccatiState<NX>,
             ) -> bool {
-                self.d0.assign(p0);
-                self.d1.assign(p1);
-                let s = &mut self.scratch;
-                discrete_step(&self.d0, &self.d1, h, y, &mut s.linear, &mut s.control)
+                segment_step(&mut self.d0, &mut self.d1, p0, p1, h, y, &mut self.scratch)
             }
         }
     }

@@ -55,7 +55,7 @@ use crate::integrate::{IntegrationStats, OdeState};
 use crate::problem::{SwitchedSystem, TerminalQuadratic};
 #[cfg(test)]
 use crate::slq::riccati::low_rank_factor;
-use crate::slq::riccati::{axpy, dot, factor_and_map, ProjectedLq, RiccatiState};
+use crate::slq::riccati::{axpy, dot, factor_and_map, mul_to, ProjectedLq, RiccatiState};
 use crate::slq::SolverError;
 use crate::trajectory::Trajectory;
 use nalgebra::{SMatrix, SVector};
@@ -101,6 +101,7 @@ impl<const NX: usize, const NU: usize> Default for ReducedLq<NX, NU> {
 
 impl<const NX: usize, const NU: usize> ReducedLq<NX, NU> {
     /// From the projected data of a point.
+    #[inline(always)]
     pub fn assign(&mut self, p: &ProjectedLq<NX, NU>) {
         if let Some(r) = p.w_rank {
             self.rank = r;
@@ -135,6 +136,7 @@ impl<const NX: usize, const NU: usize> ReducedLq<NX, NU> {
     }
 
     /// `self ← ½(a + b)` in the fields the linear part reads.
+    #[inline(always)]
     fn midpoint_linear(&mut self, a: &Self, b: &Self) {
         mean_to(&a.at, &b.at, &mut self.at);
         mean_to(&a.ls, &b.ls, &mut self.ls);
@@ -244,14 +246,14 @@ fn linear_rhs<const NX: usize, const NU: usize>(
 }
 
 /// The matrix line of `L`: `−(ÂᵀS + SÂ) − Q̂`.
-#[inline]
+#[inline(always)]
 fn matrix_rhs<const NX: usize, const NU: usize>(
     d: &ReducedLq<NX, NU>,
     s: &SMatrix<f64, NX, NX>,
     out: &mut SMatrix<f64, NX, NX>,
 ) {
     // ÂᵀS formed in `out`, the symmetric sum taken in place.
-    d.at.mul_to(s, out);
+    mul_to(&d.at, s, out);
     for j in 0..NX {
         for i in 0..j {
             let v = -(out[(i, j)] + out[(j, i)]) - d.q[(i, j)];
@@ -263,7 +265,7 @@ fn matrix_rhs<const NX: usize, const NU: usize>(
 }
 
 /// The vector lines of `L` at the matrix `s_mat`.
-#[inline]
+#[inline(always)]
 fn vector_rhs<const NX: usize, const NU: usize>(
     d: &ReducedLq<NX, NU>,
     s_mat: &SMatrix<f64, NX, NX>,
@@ -326,6 +328,7 @@ impl<const NX: usize, const NU: usize> Default for ControlScratch<NX, NU> {
 /// vectors carry the costate, which sets where SLQ converges: with one full Heun step they
 /// moved the cartpole swing-up's optimum 40× further from the continuous one at a 0.02 s grid
 /// (`tests/backward_forms.rs`).
+#[inline(always)]
 fn linear_step<const NX: usize, const NU: usize>(
     d0: &ReducedLq<NX, NU>,
     d1: &ReducedLq<NX, NU>,
@@ -422,6 +425,7 @@ impl<const NX: usize, const NU: usize> Default for LinearScratch<NX, NU> {
 /// about `2.5 NX² r` multiplications against `NX³` for `SE` and `⅔NX³ + 2NX³` for the dense
 /// solve with `Y`. Where `M` is not positive definite (`S` indefinite) the dense solve is taken
 /// instead. `false` if `Y` is singular (not for `S ⪰ 0`); `y` is then left partly updated.
+#[inline(always)]
 fn control_step<const NX: usize, const NU: usize>(
     d: &ReducedLq<NX, NU>,
     tau: f64,
@@ -503,6 +507,7 @@ fn control_step<const NX: usize, const NU: usize>(
 
 /// The Cholesky factorisation `M = LLᵀ` of the leading `r × r` block of `m` (lower triangle
 /// read, `L` written over it); `false` unless positive definite.
+#[inline(always)]
 fn cholesky_lower<const N: usize>(m: &mut SMatrix<f64, N, N>, r: usize) -> bool {
     for j in 0..r {
         let mut djj = m[(j, j)];
@@ -647,6 +652,7 @@ fn two_columns<const N: usize>(
 /// data `d0` at `t0` and `d1` at `t1` (module docs): half a control step with `d1`, the linear
 /// part, half a control step with `d0`.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 pub(crate) fn discrete_step<const NX: usize, const NU: usize>(
     d0: &ReducedLq<NX, NU>,
     d1: &ReducedLq<NX, NU>,
@@ -666,11 +672,105 @@ pub(crate) fn discrete_step<const NX: usize, const NU: usize>(
     true
 }
 
+/// One segment as [`backward_range`] takes it (both ends' reduced data, then the step), with
+/// its processor dispatch: what `bench::DiscreteSegment` times.
+pub(crate) fn segment_step<const NX: usize, const NU: usize>(
+    d0: &mut ReducedLq<NX, NU>,
+    d1: &mut ReducedLq<NX, NU>,
+    p0: &ProjectedLq<NX, NU>,
+    p1: &ProjectedLq<NX, NU>,
+    h: f64,
+    y: &mut RiccatiState<NX>,
+    scratch: &mut DiscreteScratch<NX, NU>,
+) -> bool {
+    #[inline(always)]
+    fn body<const NX: usize, const NU: usize>(
+        d0: &mut ReducedLq<NX, NU>,
+        d1: &mut ReducedLq<NX, NU>,
+        p0: &ProjectedLq<NX, NU>,
+        p1: &ProjectedLq<NX, NU>,
+        h: f64,
+        y: &mut RiccatiState<NX>,
+        s: &mut DiscreteScratch<NX, NU>,
+    ) -> bool {
+        d0.assign(p0);
+        d1.assign(p1);
+        discrete_step(d0, d1, h, y, &mut s.linear, &mut s.control)
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2<const NX: usize, const NU: usize>(
+            d0: &mut ReducedLq<NX, NU>,
+            d1: &mut ReducedLq<NX, NU>,
+            p0: &ProjectedLq<NX, NU>,
+            p1: &ProjectedLq<NX, NU>,
+            h: f64,
+            y: &mut RiccatiState<NX>,
+            s: &mut DiscreteScratch<NX, NU>,
+        ) -> bool {
+            body(d0, d1, p0, p1, h, y, s)
+        }
+        // SAFETY: the processor supports the enabled feature (checked just above).
+        return unsafe { avx2(d0, d1, p0, p1, h, y, scratch) };
+    }
+    body(d0, d1, p0, p1, h, y, scratch)
+}
+
 /// The discrete backward pass over grid points `lo..=hi` from `end` at `hi` (plus the terminal
 /// cost if a mode ends there); `value[i]` is grid point `lo + i`. The same contract as the
 /// adaptive [`backward_range`](super::backward_range); `accepted` counts the segments.
+///
+/// Compiled a second time for AVX2 and chosen at run time where the processor has it: the
+/// same operations in the same order (no fused multiply-adds), so bit-identical results.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn backward_range<Sys, const NX: usize, const NU: usize>(
+    charges: &Charges<'_, Sys, NX>,
+    traj: &Trajectory<NX, NU>,
+    proj: &[ProjectedLq<NX, NU>],
+    value: &mut [RiccatiState<NX>],
+    scratch: &mut DiscreteScratch<NX, NU>,
+    term: &mut TerminalQuadratic<NX>,
+    lo: usize,
+    hi: usize,
+    end: &RiccatiState<NX>,
+) -> Result<IntegrationStats, SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the processor supports the enabled feature (checked just above).
+        return unsafe {
+            backward_range_avx2(charges, traj, proj, value, scratch, term, lo, hi, end)
+        };
+    }
+    backward_range_body(charges, traj, proj, value, scratch, term, lo, hi, end)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn backward_range_avx2<Sys, const NX: usize, const NU: usize>(
+    charges: &Charges<'_, Sys, NX>,
+    traj: &Trajectory<NX, NU>,
+    proj: &[ProjectedLq<NX, NU>],
+    value: &mut [RiccatiState<NX>],
+    scratch: &mut DiscreteScratch<NX, NU>,
+    term: &mut TerminalQuadratic<NX>,
+    lo: usize,
+    hi: usize,
+    end: &RiccatiState<NX>,
+) -> Result<IntegrationStats, SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    backward_range_body(charges, traj, proj, value, scratch, term, lo, hi, end)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn backward_range_body<Sys, const NX: usize, const NU: usize>(
     charges: &Charges<'_, Sys, NX>,
     traj: &Trajectory<NX, NU>,
     proj: &[ProjectedLq<NX, NU>],
