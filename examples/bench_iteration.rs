@@ -68,7 +68,7 @@ struct Args {
     #[arg(long, value_delimiter = ',', default_value = "0")]
     max_rollouts: Vec<usize>,
     /// Line-search candidates rolled out at once in the timed iterations
-    /// (`line_search.batch`; the MPC's default is one per solver thread).
+    /// (`line_search.batch`; the MPC's default is one).
     #[arg(long, default_value_t = 2)]
     batch: usize,
     /// Timed single-iteration solves per configuration.

@@ -126,10 +126,28 @@ pub struct MpcSettings {
     /// 0.51°, |pitch| ≤ 0.53°, drift 0.057 m in both).
     pub forward_step_control: StepControl,
     /// Line-search candidates rolled out at once (`slq.line_search.batch`, which this
-    /// overrides); 0 = one per solver thread. Default 0: on one thread the solver tries
-    /// α = 1 alone and halves it only when it fails, instead of always paying for the
-    /// α = ½ candidate beside it (2.07 → 1.05 rollouts per HyQ call).
+    /// overrides); 0 = one per solver thread. Default 1: the solver tries α = 1 alone and
+    /// halves it only when it fails, instead of always paying for the α = ½ candidate beside
+    /// it (on one thread 2.07 → 1.05 rollouts per HyQ call). On two threads too, with
+    /// [`fastslq_prediction_tolerance`](Self::fastslq_prediction_tolerance) (measured with
+    /// `bench_mpc --iterations 1500 --threads 2`, FastSLQ, against one per thread and the
+    /// paper's 0.05): 2.35 → 1.30 rollouts per call at 2 modes ahead, 2.22 → 1.03 at 4, where
+    /// the line search's mean 2.05 → 1.63 ms and the p99 call 15.9 → 11.6 ms. The second
+    /// candidate is not free in parallel: a batch of two took ~1.25× one rollout alone.
     pub line_search_batch: usize,
+    /// FastSLQ's prediction check in the MPC's solver (`slq.partitions.prediction_tolerance`,
+    /// which this overrides): a partitioned step is taken only if its merit is within this
+    /// relative distance of the merit the partitions' value functions predict. Default 0.5
+    /// (the paper's, and the offline solver's, is 0.05). Why looser here: each call's
+    /// partitions start from the previous call's value functions, of another horizon and
+    /// another state, so the prediction is off by more than 5 % in most calls at 4 modes ahead,
+    /// and the check rejected full steps that decrease the merit (Armijo holds for every
+    /// accepted step either way). Measured (`bench_mpc --iterations 1500 --threads 2`, batch 1):
+    /// α = 1 in 295 → 1487 of 1500 calls at 4 modes ahead (1373 → 1426 at 2), rollouts per
+    /// call 1.99 → 1.03; the closed loop the same (a 150 N push at 2 and 4 modes ahead:
+    /// |roll| ≤ 0.52° / 0.47°, |pitch| ≤ 0.55° / 0.54°, drift 0.056–0.057 m; go-to 1 m: goal
+    /// error 0.019 m, as with 0.05), |pitch| ≤ 0.13° → 0.17° trotting in place at 4 modes.
+    pub fastslq_prediction_tolerance: f64,
     /// Line-search rollouts per iteration at most (`slq.line_search.max_rollouts`, which this
     /// overrides); 0 = no cap. Default 4 (α = 1, ½, ¼, ⅛ on one thread; two batches of two
     /// on two): a call then costs a bounded number of rollouts. Measured on the HyQ trot in
@@ -163,8 +181,8 @@ pub struct MpcSettings {
     pub terminal: TerminalSettings,
     /// The remaining solver settings. `max_iterations`, `backward_pass`, `threads`,
     /// `forward.max_step`, `forward.abs_tol`, `forward.rel_tol`, `forward.step_control`,
-    /// `line_search.batch`, `line_search.max_rollouts`, `constraint_merit_weight` and
-    /// `backward_form` are overridden by the fields above.
+    /// `line_search.batch`, `line_search.max_rollouts`, `partitions.prediction_tolerance`,
+    /// `constraint_merit_weight` and `backward_form` are overridden by the fields above.
     pub slq: SlqSettings,
 }
 
@@ -185,7 +203,8 @@ impl Default for MpcSettings {
             forward_abs_tol: 1e-5,
             forward_rel_tol: 1e-3,
             forward_step_control: StepControl::Cautious,
-            line_search_batch: 0,
+            line_search_batch: 1,
+            fastslq_prediction_tolerance: 0.5,
             line_search_max_rollouts: 4,
             constraint_merit_weight: 1e4,
             backward_form: BackwardForm::Discrete,
@@ -288,6 +307,13 @@ impl MpcSettings {
                 "must be at most 64 (0 = one per thread)",
             );
         }
+        let tol = self.fastslq_prediction_tolerance;
+        if !(tol.is_finite() && tol > 0.0) {
+            return bad(
+                "fastslq_prediction_tolerance",
+                "must be finite and positive",
+            );
+        }
         if !(self.constraint_merit_weight.is_finite() && self.constraint_merit_weight >= 0.0) {
             return bad("constraint_merit_weight", "must be finite and non-negative");
         }
@@ -338,6 +364,7 @@ impl MpcSettings {
         };
         s.line_search.max_rollouts =
             (self.line_search_max_rollouts > 0).then_some(self.line_search_max_rollouts);
+        s.partitions.prediction_tolerance = self.fastslq_prediction_tolerance;
         s.constraint_merit_weight = self.constraint_merit_weight;
         s.backward_form = self.backward_form;
         if self.deadline_s.is_some() {
@@ -482,6 +509,10 @@ mod tests {
     fn errors_name_the_field() {
         for (toml, field) in [
             ("[mpc]\nmodes_ahead = 0", "modes_ahead"),
+            (
+                "[mpc]\nfastslq_prediction_tolerance = 0.0",
+                "fastslq_prediction_tolerance",
+            ),
             ("[mpc]\nmodes_ahead = 9", "modes_ahead"),
             ("[mpc]\nsim_dt = 0.02", "sim_dt"),
             ("[mpc]\nsim_dt = 0.0", "sim_dt"),
@@ -544,13 +575,27 @@ mod tests {
         assert_eq!(warm.forward.max_step, 0.03);
         assert_eq!(warm.forward.abs_tol, 1e-6);
         assert_eq!(warm.forward.rel_tol, 1e-4);
-        // One line-search candidate per solver thread unless set.
-        assert_eq!(warm.line_search.batch, 3);
+        // One line-search candidate unless set; 0 = one per solver thread.
+        assert_eq!(warm.line_search.batch, 1);
         let batch = MpcSettings {
             line_search_batch: 5,
             ..s.clone()
         };
         assert_eq!(batch.solver_settings(false).line_search.batch, 5);
+        let per_thread = MpcSettings {
+            line_search_batch: 0,
+            ..s.clone()
+        };
+        assert_eq!(per_thread.solver_settings(false).line_search.batch, 3);
+        assert_eq!(warm.partitions.prediction_tolerance, 0.5);
+        let paper = MpcSettings {
+            fastslq_prediction_tolerance: 0.05,
+            ..s.clone()
+        };
+        assert_eq!(
+            paper.solver_settings(false).partitions.prediction_tolerance,
+            0.05
+        );
         // Four rollouts per iteration at most unless set; 0 = no cap.
         assert_eq!(warm.line_search.max_rollouts, Some(4));
         let uncapped = MpcSettings {
