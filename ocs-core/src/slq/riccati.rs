@@ -645,15 +645,30 @@ pub(crate) mod tests {
             a[(0, 0)] = 0.0;
             a[(R - 1, K - 1)] = 1e-310;
             let (mut ours, mut theirs) = (SMatrix::zeros(), SMatrix::zeros());
-            mul_to(&a, &b, &mut ours);
             a.mul_to(&b, &mut theirs);
-            assert!(
+            let same = |ours: &SMatrix<f64, R, C>| {
                 ours.iter()
                     .zip(theirs.iter())
-                    .all(|(x, y)| x.to_bits() == y.to_bits()),
-                "{R}x{K}x{C}: {}",
-                (ours - theirs).amax()
-            );
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            };
+            mul_to(&a, &b, &mut ours);
+            assert!(same(&ours), "{R}x{K}x{C}: {}", (ours - theirs).amax());
+            // The copy the discrete pass runs on AVX2 processors.
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                #[target_feature(enable = "avx2")]
+                unsafe fn avx2<const R: usize, const K: usize, const C: usize>(
+                    a: &SMatrix<f64, R, K>,
+                    b: &SMatrix<f64, K, C>,
+                    out: &mut SMatrix<f64, R, C>,
+                ) {
+                    mul_to(a, b, out);
+                }
+                let mut wide = SMatrix::zeros();
+                // SAFETY: the processor supports the enabled feature (checked just above).
+                unsafe { avx2(&a, &b, &mut wide) };
+                assert!(same(&wide), "AVX2 {R}x{K}x{C}: {}", (wide - theirs).amax());
+            }
         }
         let mut rng = Rng(11);
         for _ in 0..20 {
