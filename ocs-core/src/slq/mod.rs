@@ -305,7 +305,7 @@ pub struct Solution<const NX: usize, const NU: usize> {
     pub trajectory: Trajectory<NX, NU>,
     /// The feedback policy `u = ū(t) + K(t) (x − x̄(t))` around the last nominal that
     /// produced `trajectory`, with the inequality projection the rollouts applied ([`Policy::evaluate`] applies it; see
-    /// [`replay`]).
+    /// [`replay`]). Empty once handed over by [`Slq::take_policy`].
     pub policy: Policy<NX, NU>,
     /// The value function of the last LQ approximation.
     pub value: ValueFunction<NX>,
