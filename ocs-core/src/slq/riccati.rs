@@ -280,7 +280,7 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
         self.w_rank = None;
     }
 
-    /// Factorises `W = ZZᵀ` ([`low_rank_factor`]) and forms `G = BZ`, for the low-rank forms
+    /// Factorises `W = ZZᵀ` (a pivoted Cholesky factorisation) and forms `G = BZ`, for the low-rank forms
     /// of the discrete backward pass and of [`ControllerUpdate::compute`].
     pub fn factor_w(&mut self) {
         let r = factor_and_map(&self.w, &self.b, &mut self.w_factor, &mut self.bz);
