@@ -32,8 +32,8 @@ fn a_plans_phase_times_are_its_solves_and_fit_in_the_call() {
             plan.solve_ms
         );
         // The phases are most of a warm call (the rest: horizon, terminal value, warm start).
-        // Not of the first: it also builds the solver's workspace, whose first touch (page
-        // faults, perf) is ~40 % of its ~35 ms here; under load the share crossed one half.
+        // Not of the first: ~40 % of its ~35 ms here is outside the phases, mostly the first
+        // touch of the new solver workspace (page faults, perf); under load it crossed half.
         if k > 0 {
             assert!(sum > 0.5 * plan.solve_ms, "{sum} of {}", plan.solve_ms);
         }
