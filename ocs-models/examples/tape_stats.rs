@@ -12,32 +12,11 @@
 use nalgebra::SVector;
 use ocs_core::ad::XuFunction;
 use ocs_core::trace::{self, TapeCache};
-use ocs_core::{ConstraintVec, FlowLinear, Mode, Scalar, StateInputEqualityLq, SwitchedSystem};
-use ocs_models::legged::{Hyq, HyqReference};
+use ocs_core::{FlowLinear, Mode, StateInputEqualityLq, SwitchedSystem};
+use ocs_models::legged::hyq_reference::functions::{Contact, Flow, Limits};
+use ocs_models::legged::Hyq;
 use std::hint::black_box;
 use std::time::Instant;
-
-struct Flow<'a>(&'a HyqReference, Mode, f64);
-impl XuFunction<24, 24> for Flow<'_> {
-    type Output<S: Scalar> = SVector<S, 24>;
-    fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> SVector<S, 24> {
-        self.0.flow(self.1, self.2, x, u)
-    }
-}
-struct Contact<'a>(&'a HyqReference, Mode, f64);
-impl XuFunction<24, 24> for Contact<'_> {
-    type Output<S: Scalar> = ConstraintVec<S, 24>;
-    fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> ConstraintVec<S, 24> {
-        self.0.contact_constraints(self.1, self.2, x, u)
-    }
-}
-struct Limits<'a>(&'a HyqReference, Mode, f64);
-impl XuFunction<24, 24> for Limits<'_> {
-    type Output<S: Scalar> = ConstraintVec<S, 56>;
-    fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> ConstraintVec<S, 56> {
-        self.0.contact_and_joint_limits(self.1, self.2, x, u)
-    }
-}
 
 fn stats<F: XuFunction<24, 24>>(name: &str, f: &F, x: &SVector<f64, 24>, u: &SVector<f64, 24>) {
     let cache = TapeCache::new();

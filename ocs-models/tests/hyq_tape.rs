@@ -4,35 +4,11 @@
 
 use nalgebra::SVector;
 use ocs_core::ad::{self, XuFunction};
-use ocs_core::{
-    ConstraintVec, FlowLinear, InequalityLq, Mode, Scalar, StateInputEqualityLq, SwitchedSystem,
-};
-use ocs_models::legged::{Hyq, HyqReference, HyqSettings, HYQ_INEQUALITY_CAPACITY};
+use ocs_core::{FlowLinear, InequalityLq, Mode, Scalar, StateInputEqualityLq, SwitchedSystem};
+use ocs_models::legged::hyq_reference::functions::{Contact, Flow, Limits};
+use ocs_models::legged::{Hyq, HyqSettings, HYQ_INEQUALITY_CAPACITY};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-/// The reference's model functions wrapped for `ad::jacobian` (the dual-number path).
-struct Flow<'a>(&'a HyqReference, Mode, f64);
-impl XuFunction<24, 24> for Flow<'_> {
-    type Output<S: Scalar> = SVector<S, 24>;
-    fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> SVector<S, 24> {
-        self.0.flow(self.1, self.2, x, u)
-    }
-}
-struct Contact<'a>(&'a HyqReference, Mode, f64);
-impl XuFunction<24, 24> for Contact<'_> {
-    type Output<S: Scalar> = ConstraintVec<S, 24>;
-    fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> ConstraintVec<S, 24> {
-        self.0.contact_constraints(self.1, self.2, x, u)
-    }
-}
-struct Limits<'a>(&'a HyqReference, Mode, f64);
-impl XuFunction<24, 24> for Limits<'_> {
-    type Output<S: Scalar> = ConstraintVec<S, 56>;
-    fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> ConstraintVec<S, 56> {
-        self.0.contact_and_joint_limits(self.1, self.2, x, u)
-    }
-}
 
 fn dual<F: XuFunction<24, 24>>(
     f: &F,

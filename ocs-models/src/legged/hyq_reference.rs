@@ -308,3 +308,41 @@ impl HyqReference {
         SVector::from_fn(|i, _| (x[i] - self.goal[i]) * self.core.qf_diag[i].sqrt())
     }
 }
+
+/// The reference's model functions in one mode at one time, wrapped as `XuFunction`s, for
+/// differentiating them outside the macro's impl (the tape-against-dual-numbers test and
+/// `examples/tape_stats.rs`). Not a stable API.
+#[doc(hidden)]
+pub mod functions {
+    use super::HyqReference;
+    use nalgebra::SVector;
+    use ocs_core::ad::XuFunction;
+    use ocs_core::{ConstraintVec, Mode, Scalar};
+
+    /// [`HyqReference::flow`].
+    pub struct Flow<'a>(pub &'a HyqReference, pub Mode, pub f64);
+    impl XuFunction<24, 24> for Flow<'_> {
+        type Output<S: Scalar> = SVector<S, 24>;
+        fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> SVector<S, 24> {
+            self.0.flow(self.1, self.2, x, u)
+        }
+    }
+
+    /// [`HyqReference::contact_constraints`].
+    pub struct Contact<'a>(pub &'a HyqReference, pub Mode, pub f64);
+    impl XuFunction<24, 24> for Contact<'_> {
+        type Output<S: Scalar> = ConstraintVec<S, 24>;
+        fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> ConstraintVec<S, 24> {
+            self.0.contact_constraints(self.1, self.2, x, u)
+        }
+    }
+
+    /// [`HyqReference::contact_and_joint_limits`].
+    pub struct Limits<'a>(pub &'a HyqReference, pub Mode, pub f64);
+    impl XuFunction<24, 24> for Limits<'_> {
+        type Output<S: Scalar> = ConstraintVec<S, 56>;
+        fn eval<S: Scalar>(&self, x: &SVector<S, 24>, u: &SVector<S, 24>) -> ConstraintVec<S, 56> {
+            self.0.contact_and_joint_limits(self.1, self.2, x, u)
+        }
+    }
+}
