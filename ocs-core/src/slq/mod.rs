@@ -484,9 +484,13 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         if settings.threads != self.settings.threads {
             self.pool = Arc::new(build_pool(settings.threads)?);
         }
+        // The workspace is rebuilt only where its shape changes: the integrators' buffers and
+        // the line search's candidates (not its acceptance rule: the MPC's cold and warm
+        // settings differ there, and a rebuild costs a HyQ call ~15 ms of fresh allocation).
+        let (a, b) = (&settings.line_search, &self.settings.line_search);
         if settings.forward != self.settings.forward
             || settings.backward != self.settings.backward
-            || settings.line_search != self.settings.line_search
+            || (a.batch, a.max_step, a.min_step) != (b.batch, b.max_step, b.min_step)
             || settings.inequality != self.settings.inequality
         {
             self.ws = None;
