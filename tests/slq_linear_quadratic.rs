@@ -137,3 +137,55 @@ fn fixed_step_rk4_passes_give_the_same_lqr_solution() {
     assert!(rel < 1e-6, "S(0) relative error {rel:e}");
     assert!((sol.cost - cost_ref).abs() / cost_ref < 1e-6);
 }
+
+/// `line_search.enabled = false`: the step is taken unrolled. One iteration returns exactly
+/// the policy the line search would have accepted at α = 1, with the nominal it was computed
+/// around (here the zero-input rollout), and further iterations start from its rollout: on an
+/// LQ problem the second iteration's nominal is the optimum.
+#[test]
+fn without_the_line_search_the_full_step_is_taken_unrolled() {
+    let horizon = 3.0;
+    let x0 = SVector::from([1.0, -0.5, 0.3]);
+    let reference = riccati_by_hamiltonian(&lti(), horizon);
+    let cost_ref = 0.5 * x0.dot(&(reference * x0));
+    let problem = Problem::new(lti(), ModeSchedule::single(), horizon).unwrap();
+    let one = |enabled: bool, iterations: usize| {
+        let mut s = tight();
+        s.max_iterations = iterations;
+        s.line_search.enabled = enabled;
+        s.line_search.batch = 1;
+        let mut solver = Slq::new(s).unwrap();
+        solver.solve(&problem, 0.0, &x0, None).unwrap().clone()
+    };
+    let checked = one(true, 1);
+    let unchecked = one(false, 1);
+    assert_eq!(checked.iterations[0].alpha, 1.0);
+    assert_eq!(checked.iterations[0].line_search_rollouts, 1);
+    let it = &unchecked.iterations[0];
+    assert_eq!((it.alpha, it.line_search_rollouts), (1.0, 0));
+    assert_eq!(
+        unchecked.policy, checked.policy,
+        "the same step, bit for bit"
+    );
+    assert_eq!(unchecked.value.hessian, checked.value.hessian);
+    // The returned trajectory and cost are the nominal's: u = 0, the free response.
+    assert!(unchecked.trajectory.inputs.iter().all(|u| u.norm() == 0.0));
+    assert!(
+        unchecked.cost > 1.5 * cost_ref,
+        "nominal cost {} vs optimum {cost_ref}",
+        unchecked.cost
+    );
+    assert_eq!(unchecked.status, ocs::Status::MaxIterations);
+    // Iterating: the second iteration starts from the full step's rollout, the optimum, where
+    // nothing is left to gain.
+    let solved = one(false, 5);
+    assert_eq!(solved.status, ocs::Status::Converged);
+    assert_eq!(solved.iterations.len(), 2);
+    assert!(
+        (solved.cost - cost_ref).abs() / cost_ref < 1e-6,
+        "cost {} vs {cost_ref}",
+        solved.cost
+    );
+    let rel = (solved.value.hessian[0] - reference).abs().max() / reference.abs().max();
+    assert!(rel < 1e-6, "S(0) relative error {rel:e}");
+}

@@ -902,19 +902,26 @@ where
             ws.nominal.summary.merit(rho, w_merit)
         };
         let mut predicted = ws.value[0].s0;
-        let mut search = line_search(
-            sys,
-            settings,
-            horizon,
-            x0,
-            ws,
-            n,
-            rho,
-            merit0,
-            predicted,
-            partitioned,
-            &clock_solve,
-        )?;
+        // Without the line search (real-time iteration) the full step is taken unrolled; an
+        // operating nominal is no rollout, so its step is always searched.
+        let unchecked = !settings.line_search.enabled && !operating;
+        let mut search = if unchecked {
+            Search::unchecked(settings.line_search.max_step)
+        } else {
+            line_search(
+                sys,
+                settings,
+                horizon,
+                x0,
+                ws,
+                n,
+                rho,
+                merit0,
+                predicted,
+                partitioned,
+                &clock_solve,
+            )?
+        };
         if search.chosen.is_none() && partitioned {
             // The partitioned pass's value may be too far from this iteration's: redo it
             // sequentially (on the same LQ model) before giving up.
@@ -977,7 +984,9 @@ where
                 alpha,
                 projection,
             );
-            std::mem::swap(&mut ws.nominal, &mut ws.candidates[c]);
+            if let Some(c) = c {
+                std::mem::swap(&mut ws.nominal, &mut ws.candidates[c]);
+            }
             start_policy = None;
         }
         let s = ws.nominal.summary;
@@ -1022,7 +1031,7 @@ where
         let predicted_gain = (merit0 - predicted).abs() / scale;
         // A small change from a short step is no sign of convergence: the line search may
         // just have cut the step.
-        let small_change = search.chosen.is_some()
+        let small_change = search.chosen.is_some_and(|(c, _)| c.is_some())
             && (merit0 - merit).abs() / scale < settings.cost_tolerance
             && alpha >= settings.line_search.max_step;
         let nothing_predicted = predicted_gain < settings.cost_tolerance;
@@ -1084,6 +1093,19 @@ where
         }
         if !state_al {
             rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+        }
+        if unchecked && iteration + 1 < settings.max_iterations {
+            // The unrolled step becomes the next iteration's nominal: its rollout, accepted
+            // whatever its merit (there is nothing to compare it with but the LQ model).
+            let hz = terms(base, multipliers, state_al.then_some(rho), ineq_al);
+            rollout(
+                sys,
+                &hz,
+                x0,
+                &Control::Policy(&sol.policy),
+                settings,
+                &mut ws.nominal,
+            )?;
         }
     }
     adopt_start_policy(&mut start_policy, &mut sol.policy, projection);
@@ -1349,8 +1371,8 @@ fn controller_update<const NX: usize, const NU: usize>(ws: &mut Workspace<NX, NU
 
 /// What a line search found.
 struct Search {
-    /// The chosen candidate buffer and its step α.
-    chosen: Option<(usize, f64)>,
+    /// The chosen candidate buffer (`None`: the step taken unrolled) and its step α.
+    chosen: Option<(Option<usize>, f64)>,
     /// Rollouts made.
     rollouts: usize,
     /// The lowest finite merit among the candidates (∞ if none).
@@ -1361,6 +1383,20 @@ struct Search {
     timed_out: bool,
     /// Whether `line_search.max_rollouts` cut it short.
     capped: bool,
+}
+
+impl Search {
+    /// The step α taken without a line search (`line_search.enabled = false`).
+    fn unchecked(alpha: f64) -> Self {
+        Self {
+            chosen: Some((None, alpha)),
+            rollouts: 0,
+            best_merit: f64::INFINITY,
+            projected: false,
+            timed_out: false,
+            capped: false,
+        }
+    }
 }
 
 /// Rolls out step candidates α = α_max, α_max/2, … in parallel batches and picks the one of
@@ -1466,20 +1502,33 @@ where
             }
             out.best_merit = out.best_merit.min(m);
             out.projected |= ws.candidates[c].projected.iter().any(|&p| p);
-            // (An infinite merit0, an operating start, accepts any finite candidate.)
-            let armijo = merit0 == f64::INFINITY || m <= merit0 - ls.armijo * alpha * descent;
-            let expected = merit0 - (merit0 - predicted) * (2.0 * alpha - alpha * alpha);
+            let armijo = accepts(ls, merit0, m, alpha, descent);
+            // FastSLQ's check compares what the value function models: the merit without its
+            // `w ISE(g₁)` term (`s₀` predicts the cost of a step that meets the linearised
+            // constraints; the ISE left by the rollout's interpolation is not in it).
+            let modeled0 = merit0 - w_merit * ws.nominal.summary.ise1;
+            let modeled = m - w_merit * ws.candidates[c].summary.ise1;
+            let expected = modeled0 - (modeled0 - predicted) * (2.0 * alpha - alpha * alpha);
             let close = !check_prediction
-                || (m - expected).abs()
+                || (modeled - expected).abs()
                     <= settings.partitions.prediction_tolerance * expected.abs().max(1e-12);
             if armijo && close && m < best {
                 best = m;
-                out.chosen = Some((c, alpha));
+                out.chosen = Some((Some(c), alpha));
             }
         }
         first += count;
     }
     Ok(out)
+}
+
+/// The line search's acceptance test of a step `alpha` whose rollout has the merit `m`:
+/// `m ≤ m₀ − c α d + ε |m₀|` with the predicted descent `d = max(0, m₀ − V̂)`, Armijo's
+/// constant `c` and the relative slack `ε` ([`LineSearchSettings`]). An infinite `m₀` (an
+/// operating-point start, no rollout) accepts any finite `m`.
+fn accepts(ls: &LineSearchSettings, merit0: f64, m: f64, alpha: f64, descent: f64) -> bool {
+    merit0 == f64::INFINITY
+        || m <= merit0 - ls.armijo * alpha * descent + ls.merit_slack * merit0.abs()
 }
 
 /// How far above `|m₀| + 1` a line-search candidate's running merit may rise before the
@@ -1958,6 +2007,26 @@ fn record_value<const NX: usize, const NU: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_merit_slack_admits_a_small_rise_and_nothing_more() {
+        let mut ls = LineSearchSettings::default();
+        let (m0, d) = (10.0, 2.0);
+        // Armijo alone: a decrease of at least c α d.
+        assert!(accepts(&ls, m0, m0 - 1e-4 * d, 1.0, d));
+        assert!(!accepts(&ls, m0, m0 - 0.5e-4 * d, 1.0, d));
+        assert!(!accepts(&ls, m0, m0 + 1e-9, 1.0, d));
+        ls.merit_slack = 0.02;
+        assert!(accepts(&ls, m0, m0 + 0.19, 1.0, d));
+        assert!(accepts(&ls, m0, m0 + 0.2 - 1e-4 * d, 1.0, d));
+        assert!(!accepts(&ls, m0, m0 + 0.21, 1.0, d));
+        // Relative to |m₀| for a negative merit too.
+        assert!(accepts(&ls, -m0, -m0 + 0.19, 1.0, d));
+        assert!(!accepts(&ls, -m0, -m0 + 0.21, 1.0, d));
+        // An operating start accepts any finite merit, a NaN never.
+        assert!(accepts(&ls, f64::INFINITY, 1e300, 1.0, 0.0));
+        assert!(!accepts(&ls, m0, f64::NAN, 1.0, d));
+    }
 
     #[test]
     fn all_finite_finds_every_non_finite_entry() {

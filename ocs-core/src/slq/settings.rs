@@ -209,6 +209,23 @@ pub struct LineSearchSettings {
     /// with step lengths left untried is logged (`IterationLog::line_search_capped`) and
     /// counts as one that found no step. Default none (every step length down to `min_step`).
     pub max_rollouts: Option<usize>,
+    /// Whether candidates are rolled out and tested at all. With `false` every iteration
+    /// takes the step `α = max_step` unrolled, as the real-time iteration of Diehl, Bock and
+    /// Schlöder (2005) takes its full Newton step: the policy `u = ū + α l + lₑ + L(x − x̄)`
+    /// is recorded on the nominal's grid, the next iteration (if any) starts from its rollout
+    /// whatever its merit, and the last iteration returns that policy with the nominal it was
+    /// computed around (its cost, merit and trajectory are the nominal's, not the step's).
+    /// Convergence is then only "nothing predicted to gain" (the merit of a step is never
+    /// measured), and FastSLQ's prediction check and sequential retry do not run. For the MPC,
+    /// whose next call rolls the policy out from the next measurement anyway; an operating-point
+    /// start is always searched. Default `true`.
+    pub enabled: bool,
+    /// Relative slack `ε` of the acceptance test: a step is accepted when
+    /// `merit(α) ≤ merit(0) − c · α · max(0, merit(0) − V̂) + ε |merit(0)|`. With `ε > 0` a step
+    /// may raise the merit by up to `ε` of it: for merits compared across rollouts whose own
+    /// integration error is larger than what one iteration gains (the MPC, near its optimum,
+    /// on a coarse grid), where `ε = 0` rejects steps at random. Default 0 (monotone).
+    pub merit_slack: f64,
 }
 
 impl Default for LineSearchSettings {
@@ -219,6 +236,8 @@ impl Default for LineSearchSettings {
             armijo: 1e-4,
             batch: 2,
             max_rollouts: None,
+            enabled: true,
+            merit_slack: 0.0,
         }
     }
 }
@@ -466,6 +485,9 @@ impl SlqSettings {
         }
         if !(ls.armijo.is_finite() && (0.0..1.0).contains(&ls.armijo)) {
             return Err(invalid("line_search.armijo", "must be in [0, 1)"));
+        }
+        if !(ls.merit_slack.is_finite() && (0.0..1.0).contains(&ls.merit_slack)) {
+            return Err(invalid("line_search.merit_slack", "must be in [0, 1)"));
         }
         Ok(())
     }
