@@ -142,13 +142,24 @@ fn trots_in_place_upright_without_drift() {
 }
 
 fn push_recovery(plant: HyqPlantSettings, name: &str) {
+    let log = push_recovery_with(settings(), plant, name);
+    // Searched: every warm call rolls its step out.
+    assert!(log.plans[1..].iter().all(|p| p.line_search_rollouts >= 1));
+}
+
+fn push_recovery_with(s: MpcSettings, plant: HyqPlantSettings, name: &str) -> RunLog {
     let push = Push::lateral(150.0, 1.2, 0.2);
-    let (hyq, mut mpc, mut plant, s) = setup(
-        Task::TrotInPlace,
+    let hyq = model();
+    let x0 = hyq.standing_state();
+    let mut mpc = HyqMpc::new(hyq.clone(), s.clone(), Task::TrotInPlace, x0).unwrap();
+    let mut plant = HyqPlant::new(
+        hyq.clone(),
         HyqPlantSettings {
             push: Some(push),
             ..plant
         },
+        0.0,
+        x0,
     );
     let end = push.start + push.duration + 3.0;
     let log = run_sim(&mut mpc, &mut plant, &hyq, &s, end + 0.2);
@@ -164,11 +175,29 @@ fn push_recovery(plant: HyqPlantSettings, name: &str) {
     assert!(after < 0.05, "still moving at {after} m/s");
     assert_eq!(sum.mpc_failures, 0);
     assert_feet_land(name, &sum, 18);
+    log
 }
 
 #[test]
 fn recovers_from_a_lateral_push() {
     push_recovery(HyqPlantSettings::default(), "push 150 N");
+}
+
+/// The real-time iteration without the line search (`MpcSettings::line_search = false`): full
+/// steps, each checked only by the next call's rollout, recover as the searched ones do.
+#[test]
+fn recovers_from_a_lateral_push_with_unsearched_full_steps() {
+    let s = MpcSettings {
+        line_search: false,
+        ..settings()
+    };
+    let log = push_recovery_with(s, HyqPlantSettings::default(), "push 150 N, no line search");
+    // The first call searches (from the operating point), the warm ones take α = 1 unrolled.
+    assert!(log.plans[0].line_search_rollouts >= 1);
+    assert!(log.plans.len() > 200);
+    assert!(log.plans[1..]
+        .iter()
+        .all(|p| p.line_search_rollouts == 0 && p.alpha == 1.0));
 }
 
 #[test]
@@ -245,9 +274,12 @@ fn a_one_iteration_fastslq_mpc_runs_partitioned_from_its_second_call_on() {
     assert_eq!(grown, 2);
     assert!(redone <= 1, "{redone} calls fell back to sequential");
     assert!(partitioned + redone >= 56, "{partitioned}");
-    // The solver's default merit weight: many calls take no step and fall back for nothing.
+    // The solver's default merit weight and no slack: many calls take no step and fall back
+    // for nothing (the step's constraint correction costs more than the ISE it removes is
+    // worth at w = 100).
     let mut s100 = s.clone();
     s100.constraint_merit_weight = 100.0;
+    s100.line_search_merit_slack = 0.0;
     let mut mpc = HyqMpc::new(hyq.clone(), s100.clone(), Task::TrotInPlace, x0).unwrap();
     let mut plant = HyqPlant::new(hyq.clone(), HyqPlantSettings::default(), 0.0, x0);
     let log = run_sim(&mut mpc, &mut plant, &hyq, &s100, 1.0);

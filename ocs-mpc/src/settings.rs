@@ -99,13 +99,21 @@ pub struct MpcSettings {
     pub deadline_s: Option<f64>,
     /// Largest forward-pass step of the MPC's solver \[s\]: with the forward tolerances
     /// below it sets the time grid, and every phase of an iteration costs about its number of
-    /// points. Overrides `slq.forward.max_step`. Default 0.02, with the tolerances 1e-5 /
-    /// 1e-3 (the offline solver's defaults: 0.01 and 1e-7 / 1e-5). Measured on HyQ trotting (BENCHMARKS.md, issue 10): 73 instead
-    /// of 128 grid points per call, 1.6–1.8× the call rate, and the same closed loop (trot
-    /// with a 150 N push: |roll| ≤ 0.51° against 0.52°, drift 0.057 m in both; go-to 1 m:
-    /// goal error 0.019 m in both). Coarser still (0.03 s) loses more than it gains: the
-    /// policy is linear between grid points, the contact constraints hold at the points only,
-    /// and the line search finds no step in 40 % of the calls.
+    /// points. Overrides `slq.forward.max_step`. Default 0.03, with the tolerances 1e-5 /
+    /// 1e-3 (the offline solver's defaults: 0.01 and 1e-7 / 1e-5), for the line search's
+    /// [`line_search_merit_slack`](Self::line_search_merit_slack) of 0.02 (without it a grid
+    /// this coarse fails: the policy is linear between grid points and the contact
+    /// constraints hold at the points only, so the merit's constraint term moves between
+    /// rollouts by more than a call gains, and the line search found no step in 20–40 % of
+    /// the calls). Measured on the HyQ trot in place (`bench_mpc --iterations 600 --threads
+    /// 1,2 --modes 2,4`, against 0.02 s and no slack; BENCHMARKS.md): 69.6 → 54.6 grid points
+    /// per call at 2 modes ahead (123 → 95 at 4), α = 1 in 591 of 600 calls (579), the same
+    /// closed loop (trotting |roll| ≤ 0.13°, |pitch| ≤ 0.20°; a 150 N push |roll| ≤ 0.51°,
+    /// drift 0.057 m; go-to 1 m: goal error 0.020 m, |roll| ≤ 0.75°, as before; the paper's
+    /// model without foothold tracking: |roll| ≤ 0.15°, as before). Looser forward
+    /// tolerances (1e-4 / 1e-2) save another ~12 % of the points but, with the paper's model,
+    /// whose feedback gains before each touch-down are ~100× larger, let the rollouts
+    /// integrate those gains too coarsely: at a 0.02 s grid it nearly fell (|roll| 30°).
     pub forward_max_step: f64,
     /// Absolute tolerance of the MPC's adaptive forward pass (the rollouts' step-size
     /// control). Overrides `slq.forward.abs_tol`. Default 1e-5 (see `forward_max_step`).
@@ -125,6 +133,27 @@ pub struct MpcSettings {
     /// the same closed loop (|roll| ≤ 0.13°, |pitch| 0.19 → 0.16°; the 150 N push: |roll| ≤
     /// 0.51°, |pitch| ≤ 0.53°, drift 0.057 m in both).
     pub forward_step_control: StepControl,
+    /// Whether the warm calls' iteration rolls out and tests its step, as the paper's
+    /// FastSLQ-MPC runs Algorithm 1's line search in each call (`slq.line_search.enabled`,
+    /// which this overrides; the first call, from the operating point, always does). Default
+    /// `true`. With `false` each call takes the full step unrolled, the real-time iteration of
+    /// the paper's reference \[15\] (Diehl et al. 2005): the published policy is then checked
+    /// only by the next call's forward pass, which rolls it out from the next measurement, and
+    /// a call costs one rollout of the horizon less. Measured on the HyQ trot in place
+    /// (`bench_mpc --iterations 600 --threads 1,2 --modes 2`, these defaults otherwise, one
+    /// run): 232 → 282 Hz on one thread, 273 → 370 Hz with FastSLQ on two, the same trot, 150 N
+    /// push recovery and paper's-model trot; but walking 1 m (`hyq_goto`) sways more,
+    /// |roll| ≤ 0.75° → 1.46° and |pitch| ≤ 1.02° → 1.66° (goal error 0.020 m in both): the
+    /// line search refuses some of the steps of the transients.
+    pub line_search: bool,
+    /// Relative merit slack of the warm calls' line search (`slq.line_search.merit_slack`,
+    /// which this overrides; the first call keeps the solver's): a step is accepted if it
+    /// raises the merit by at most this share. Default 0.02. Why: near its optimum one call
+    /// gains ~0.1 % of the merit, less than the rollouts' own error in it (mostly the contact
+    /// constraints' ISE left between grid points, where the policy is linear, weighted by
+    /// `constraint_merit_weight`), so with no slack the line search rejects full steps at
+    /// random, the more the coarser the grid (see `forward_max_step`).
+    pub line_search_merit_slack: f64,
     /// Line-search candidates rolled out at once (`slq.line_search.batch`, which this
     /// overrides); 0 = one per solver thread. Default 1: the solver tries α = 1 alone and
     /// halves it only when it fails, instead of always paying for the α = ½ candidate beside
@@ -181,7 +210,7 @@ pub struct MpcSettings {
     pub terminal: TerminalSettings,
     /// The remaining solver settings. `max_iterations`, `backward_pass`, `threads`,
     /// `forward.max_step`, `forward.abs_tol`, `forward.rel_tol`, `forward.step_control`,
-    /// `line_search.batch`, `line_search.max_rollouts`, `partitions.prediction_tolerance`,
+    /// `line_search.enabled`, `line_search.batch`, `line_search.max_rollouts`, `partitions.prediction_tolerance`,
     /// `constraint_merit_weight` and `backward_form` are overridden by the fields above.
     pub slq: SlqSettings,
 }
@@ -199,10 +228,12 @@ impl Default for MpcSettings {
             control_rate_hz: 1000.0,
             sim_dt: 0.001,
             deadline_s: None,
-            forward_max_step: 0.02,
+            forward_max_step: 0.03,
             forward_abs_tol: 1e-5,
             forward_rel_tol: 1e-3,
             forward_step_control: StepControl::Cautious,
+            line_search: true,
+            line_search_merit_slack: 0.02,
             line_search_batch: 1,
             fastslq_prediction_tolerance: 0.5,
             line_search_max_rollouts: 4,
@@ -314,6 +345,10 @@ impl MpcSettings {
                 "must be finite and positive",
             );
         }
+        let slack = self.line_search_merit_slack;
+        if !(slack.is_finite() && (0.0..1.0).contains(&slack)) {
+            return bad("line_search_merit_slack", "must be in [0, 1)");
+        }
         if !(self.constraint_merit_weight.is_finite() && self.constraint_merit_weight >= 0.0) {
             return bad("constraint_merit_weight", "must be finite and non-negative");
         }
@@ -364,6 +399,10 @@ impl MpcSettings {
         };
         s.line_search.max_rollouts =
             (self.line_search_max_rollouts > 0).then_some(self.line_search_max_rollouts);
+        s.line_search.enabled = first || self.line_search;
+        if !first {
+            s.line_search.merit_slack = self.line_search_merit_slack;
+        }
         s.partitions.prediction_tolerance = self.fastslq_prediction_tolerance;
         s.constraint_merit_weight = self.constraint_merit_weight;
         s.backward_form = self.backward_form;
@@ -514,6 +553,10 @@ mod tests {
                 "fastslq_prediction_tolerance",
             ),
             ("[mpc]\nmodes_ahead = 9", "modes_ahead"),
+            (
+                "[mpc]\nline_search_merit_slack = 1.0",
+                "line_search_merit_slack",
+            ),
             ("[mpc]\nsim_dt = 0.02", "sim_dt"),
             ("[mpc]\nsim_dt = 0.0", "sim_dt"),
             ("[mpc]\nmpc_rate_hz = 1500.0", "mpc_rate_hz"),
@@ -575,6 +618,18 @@ mod tests {
         assert_eq!(warm.forward.max_step, 0.03);
         assert_eq!(warm.forward.abs_tol, 1e-6);
         assert_eq!(warm.forward.rel_tol, 1e-4);
+        // The warm calls search with the MPC's slack, the first call as the solver would.
+        assert!(first.line_search.enabled && warm.line_search.enabled);
+        assert_eq!(first.line_search.merit_slack, 0.0);
+        assert_eq!(warm.line_search.merit_slack, 0.02);
+        let rti = MpcSettings {
+            line_search: false,
+            line_search_merit_slack: 0.1,
+            ..s.clone()
+        };
+        assert!(rti.solver_settings(true).line_search.enabled);
+        assert!(!rti.solver_settings(false).line_search.enabled);
+        assert_eq!(rti.solver_settings(false).line_search.merit_slack, 0.1);
         // One line-search candidate unless set; 0 = one per solver thread.
         assert_eq!(warm.line_search.batch, 1);
         let batch = MpcSettings {
