@@ -189,3 +189,41 @@ fn without_the_line_search_the_full_step_is_taken_unrolled() {
     let rel = (solved.value.hessian[0] - reference).abs().max() / reference.abs().max();
     assert!(rel < 1e-6, "S(0) relative error {rel:e}");
 }
+
+/// `line_search.skip_below`: an iteration whose value function predicts a smaller relative
+/// change takes its step unrolled, the others search. From u = 0 the first step of an LQR
+/// predicts a large change (searched); at the optimum the second predicts none (unrolled).
+#[test]
+fn steps_predicting_little_change_skip_the_line_search() {
+    let horizon = 3.0;
+    let x0 = SVector::from([1.0, -0.5, 0.3]);
+    let problem = Problem::new(lti(), ModeSchedule::single(), horizon).unwrap();
+    let mut s = tight();
+    s.max_iterations = 2;
+    s.cost_tolerance = 1e-300; // both iterations run
+    s.line_search.batch = 1;
+    s.line_search.skip_below = 1e-3;
+    let mut solver = Slq::new(s).unwrap();
+    let sol = solver.solve(&problem, 0.0, &x0, None).unwrap();
+    let log: Vec<_> = sol
+        .iterations
+        .iter()
+        .map(|i| (i.alpha, i.line_search_rollouts))
+        .collect();
+    assert_eq!(log, vec![(1.0, 1), (1.0, 0)], "(α, rollouts) per iteration");
+    let first = &sol.iterations[0];
+    assert!((first.cost - first.predicted_cost).abs() / first.cost < 1e-3);
+    // Everything rejected as too small when the threshold is huge: the first step unrolled,
+    // the same policy as searched.
+    let mut all = tight();
+    all.max_iterations = 1;
+    all.line_search.skip_below = 1e9;
+    let mut unrolled = Slq::new(all.clone()).unwrap();
+    let a = unrolled.solve(&problem, 0.0, &x0, None).unwrap().clone();
+    all.line_search.skip_below = 0.0;
+    let mut searched = Slq::new(all).unwrap();
+    let b = searched.solve(&problem, 0.0, &x0, None).unwrap();
+    assert_eq!(a.iterations[0].line_search_rollouts, 0);
+    assert!(b.iterations[0].line_search_rollouts >= 1);
+    assert_eq!(a.policy, b.policy);
+}

@@ -902,9 +902,13 @@ where
             ws.nominal.summary.merit(rho, w_merit)
         };
         let mut predicted = ws.value[0].s0;
-        // Without the line search (real-time iteration) the full step is taken unrolled; an
+        // Without the line search (real-time iteration), or where the LQ model predicts too
+        // small a change for the rollouts to resolve, the full step is taken unrolled; an
         // operating nominal is no rollout, so its step is always searched.
-        let unchecked = !settings.line_search.enabled && !operating;
+        let unchecked = !operating
+            && (!settings.line_search.enabled
+                || predicted_change(merit0, w_merit * ws.nominal.summary.ise1, predicted)
+                    < settings.line_search.skip_below);
         let mut search = if unchecked {
             Search::unchecked(settings.line_search.max_step)
         } else {
@@ -1520,6 +1524,14 @@ where
         first += count;
     }
     Ok(out)
+}
+
+/// The relative change `|m̂₀ − V̂| / max(|m̂₀|, 1)` the value function predicts for the full
+/// step, of the modelled merit `m̂₀ = m₀ − w ISE(g₁)` (`s₀` has no ISE term; `ise_term` is
+/// `w ISE(g₁)` of the nominal).
+fn predicted_change(merit0: f64, ise_term: f64, predicted: f64) -> f64 {
+    let modeled0 = merit0 - ise_term;
+    (modeled0 - predicted).abs() / modeled0.abs().max(1.0)
 }
 
 /// The line search's acceptance test of a step `alpha` whose rollout has the merit `m`:

@@ -226,6 +226,14 @@ pub struct LineSearchSettings {
     /// integration error is larger than what one iteration gains (the MPC, near its optimum,
     /// on a coarse grid), where `ε = 0` rejects steps at random. Default 0 (monotone).
     pub merit_slack: f64,
+    /// The line search is skipped, and the full step taken unrolled as with
+    /// `enabled = false`, in an iteration whose value function predicts a relative change of
+    /// the merit below this: `|m̂₀ − V̂| / max(|m̂₀|, 1) < skip_below`, with `m̂₀` the nominal's
+    /// merit without its constraint-ISE term (which `V̂` does not model). For the MPC near its
+    /// optimum, where such steps are the full steps the search would accept anyway and a
+    /// rollout to confirm each costs a quarter of a call. The iteration log shows such a step as
+    /// `alpha > 0` with no line-search rollout. Default 0 (every step is searched).
+    pub skip_below: f64,
 }
 
 impl Default for LineSearchSettings {
@@ -238,6 +246,7 @@ impl Default for LineSearchSettings {
             max_rollouts: None,
             enabled: true,
             merit_slack: 0.0,
+            skip_below: 0.0,
         }
     }
 }
@@ -488,6 +497,9 @@ impl SlqSettings {
         }
         if !(ls.merit_slack.is_finite() && (0.0..1.0).contains(&ls.merit_slack)) {
             return Err(invalid("line_search.merit_slack", "must be in [0, 1)"));
+        }
+        if !(ls.skip_below.is_finite() && ls.skip_below >= 0.0) {
+            return Err(invalid("line_search.skip_below", "must be finite and ≥ 0"));
         }
         Ok(())
     }
