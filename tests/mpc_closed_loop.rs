@@ -143,8 +143,17 @@ fn trots_in_place_upright_without_drift() {
 
 fn push_recovery(plant: HyqPlantSettings, name: &str) {
     let log = push_recovery_with(settings(), plant, name);
-    // Searched: every warm call rolls its step out.
-    assert!(log.plans[1..].iter().all(|p| p.line_search_rollouts >= 1));
+    // The warm calls search their step unless it is predicted to change the merit by less
+    // than 1 % (`line_search_skip_below`): both happen, and the push is searched.
+    let warm = &log.plans[1..];
+    let searched = |p: &&Arc<Plan<24, 24>>| p.line_search_rollouts >= 1;
+    let skipped = warm.iter().filter(|p| !searched(p)).count();
+    println!("{name}: {skipped} of {} warm calls unsearched", warm.len());
+    assert!(skipped > 0 && skipped < warm.len());
+    assert!(warm.iter().all(|p| searched(&p) || p.alpha == 1.0));
+    assert!(warm
+        .iter()
+        .any(|p| searched(&p) && p.t0 > 1.2 && p.t0 < 1.6));
 }
 
 fn push_recovery_with(s: MpcSettings, plant: HyqPlantSettings, name: &str) -> RunLog {
@@ -274,12 +283,13 @@ fn a_one_iteration_fastslq_mpc_runs_partitioned_from_its_second_call_on() {
     assert_eq!(grown, 2);
     assert!(redone <= 1, "{redone} calls fell back to sequential");
     assert!(partitioned + redone >= 56, "{partitioned}");
-    // The solver's default merit weight and no slack: many calls take no step and fall back
-    // for nothing (the step's constraint correction costs more than the ISE it removes is
-    // worth at w = 100).
+    // The solver's default merit weight, every step searched, no slack: many calls take no
+    // step and fall back for nothing (the step's constraint correction costs more than the
+    // ISE it removes is worth at w = 100).
     let mut s100 = s.clone();
     s100.constraint_merit_weight = 100.0;
     s100.line_search_merit_slack = 0.0;
+    s100.line_search_skip_below = 0.0;
     let mut mpc = HyqMpc::new(hyq.clone(), s100.clone(), Task::TrotInPlace, x0).unwrap();
     let mut plant = HyqPlant::new(hyq.clone(), HyqPlantSettings::default(), 0.0, x0);
     let log = run_sim(&mut mpc, &mut plant, &hyq, &s100, 1.0);
