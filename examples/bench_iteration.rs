@@ -71,6 +71,14 @@ struct Args {
     /// (`line_search.batch`; the MPC's default is one).
     #[arg(long, default_value_t = 2)]
     batch: usize,
+    /// Relative merit slack of the timed iterations' line search (`line_search.merit_slack`;
+    /// the MPC's default is 0.02).
+    #[arg(long, default_value_t = 0.0)]
+    slack: f64,
+    /// Below this predicted relative merit change the timed iterations skip the line search
+    /// (`line_search.skip_below`; the MPC's default is 0.01).
+    #[arg(long, default_value_t = 0.0)]
+    skip_below: f64,
     /// Timed single-iteration solves per configuration.
     #[arg(long, default_value_t = 20)]
     repeats: usize,
@@ -234,6 +242,8 @@ fn main() -> Result<(), Box<dyn Error>> {
         settings.max_iterations = 1;
         settings.line_search.max_rollouts = (cap > 0).then_some(cap);
         settings.line_search.batch = args.batch;
+        settings.line_search.merit_slack = args.slack;
+        settings.line_search.skip_below = args.skip_below;
         solver.update_settings(settings)?;
         let mut x1 = x0;
         x1[10] += args.push;
