@@ -266,7 +266,10 @@ pub struct Plan<const NX: usize, const NU: usize> {
     pub tf: f64,
     /// The feedback policy `u = u_ff(t) + K(t) x` on `[t0, tf]`.
     pub policy: Policy<NX, NU>,
-    /// The planned trajectory (the rollout of the policy from the measurement).
+    /// The planned trajectory: the rollout of the policy from the measurement, or, when the
+    /// call took its step unrolled (`alpha > 0` with no line-search rollout, see
+    /// `MpcSettings::line_search_skip_below`), the rollout of the warm start the step was
+    /// computed around, one step behind the policy.
     pub trajectory: Trajectory<NX, NU>,
     /// How the solve ended.
     pub status: Status,

@@ -225,7 +225,10 @@ pub struct Fallbacks {
 pub struct IterationLog {
     /// Iteration number, from 0.
     pub iteration: usize,
-    /// Cost of the trajectory after the iteration's step.
+    /// Cost of the trajectory after the iteration's step; of the nominal it was computed
+    /// around when the step was taken unrolled (`line_search_rollouts == 0` with
+    /// `alpha > 0`: `line_search.enabled = false` or `line_search.skip_below`), and likewise
+    /// for the merit and the ISE below.
     pub cost: f64,
     /// Merit of it (cost + penalties).
     pub merit: f64,
@@ -301,7 +304,9 @@ pub struct Solution<const NX: usize, const NU: usize> {
     pub ise_inequality: f64,
     /// The optimised trajectory: the rollout of `policy` from the solve's initial state.
     /// (After an operating-point start whose first line search found no step, the operating
-    /// nominal itself, which is no rollout.)
+    /// nominal itself, which is no rollout. When the last step was taken unrolled,
+    /// `line_search.enabled = false` or `line_search.skip_below`, the nominal it was computed
+    /// around: the rollout of the previous policy, one step behind `policy`.)
     pub trajectory: Trajectory<NX, NU>,
     /// The feedback policy `u = ū(t) + K(t) (x − x̄(t))` around the last nominal that
     /// produced `trajectory`, with the inequality projection the rollouts applied ([`Policy::evaluate`] applies it; see

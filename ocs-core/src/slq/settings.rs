@@ -627,6 +627,16 @@ mod tests {
         let mut s = SlqSettings::default();
         s.line_search.min_step = 2.0;
         assert_eq!(field(s), "line_search.min_step");
+        for slack in [-0.1, 1.0, f64::NAN] {
+            let mut s = SlqSettings::default();
+            s.line_search.merit_slack = slack;
+            assert_eq!(field(s), "line_search.merit_slack");
+        }
+        for skip in [-0.1, f64::INFINITY, f64::NAN] {
+            let mut s = SlqSettings::default();
+            s.line_search.skip_below = skip;
+            assert_eq!(field(s), "line_search.skip_below");
+        }
         let s = SlqSettings {
             inequality: InequalityMethod::RelaxedBarrier {
                 mu: 0.0,
