@@ -1395,7 +1395,8 @@ struct Search {
 }
 
 impl Search {
-    /// The step α taken without a line search (`line_search.enabled = false`).
+    /// The step α taken without a line search (`line_search.enabled = false`, or a predicted
+    /// change below `line_search.skip_below`).
     fn unchecked(alpha: f64) -> Self {
         Self {
             chosen: Some((None, alpha)),
