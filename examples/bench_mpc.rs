@@ -2,7 +2,8 @@
 //! timed per call, for each modes-ahead × thread count.
 //!
 //! `cargo run --release --example bench_mpc -- [--iterations N] [--threads 1,2,4]
-//! [--modes 2,4] [--form adaptive|discrete] [--max-rollouts K] [--config FILE] [--out DIR]`
+//! [--modes 2,4] [--solver slq|fastslq] [--form adaptive|discrete] [--max-rollouts K]
+//! [--config FILE] [--out DIR]` (without `--solver`: SLQ on 1 thread, FastSLQ on more)
 //!
 //! Each configuration runs the closed loop of `hyq_trot` (standing 0.4 s, then trotting in
 //! place) on the deterministic simulated clock, so every configuration sees the same sequence
@@ -47,6 +48,14 @@ enum Form {
     Discrete,
 }
 
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+enum Solver {
+    /// The sequential backward pass on every thread count (the LQ model still in parallel).
+    Slq,
+    /// The partitioned backward pass on every thread count.
+    Fastslq,
+}
+
 #[derive(Parser, Debug)]
 #[command(about = "Table I and Fig. 8 of the paper: the HyQ MPC's rate in closed loop")]
 struct Args {
@@ -59,6 +68,10 @@ struct Args {
     /// Complete modes in the horizon after the current one.
     #[arg(long, value_delimiter = ',', default_value = "2,4")]
     modes: Vec<usize>,
+    /// Solver on every thread count (default: the paper's Table I, SLQ on 1 thread and
+    /// FastSLQ on more).
+    #[arg(long, value_enum)]
+    solver: Option<Solver>,
     /// Backward-pass form (default: the configuration's).
     #[arg(long, value_enum)]
     form: Option<Form>,
@@ -152,14 +165,16 @@ fn measure(
     threads: usize,
     iterations: usize,
     cores: usize,
+    solver: Option<Solver>,
 ) -> Result<Row, Box<dyn Error>> {
     let mut cfg = base.clone();
     cfg.mpc.modes_ahead = modes;
     cfg.mpc.threads = threads;
-    cfg.mpc.solver = if threads == 1 {
-        SolverKind::Slq
-    } else {
-        SolverKind::FastSlq
+    cfg.mpc.solver = match solver {
+        Some(Solver::Slq) => SolverKind::Slq,
+        Some(Solver::Fastslq) => SolverKind::FastSlq,
+        None if threads == 1 => SolverKind::Slq,
+        None => SolverKind::FastSlq,
     };
     cfg.validate()?;
     let hyq = Hyq::with_settings(cfg.model.clone())?.with_gait_schedule(stand_then(
@@ -267,7 +282,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     let mut rows = Vec::new();
     for &m in &args.modes {
         for &t in &args.threads {
-            let r = measure(&base, m, t, args.iterations, cores)?;
+            let r = measure(&base, m, t, args.iterations, cores, args.solver)?;
             ocs::outln!(
                 "  {m} modes ahead, {} on {t} thread(s){}: {:.1} ± {:.1} Hz, p50 {:.1} ms, p99 {:.1} ms, partitioned {}/{}, fell {}, |roll| ≤ {:.2}°, |pitch| ≤ {:.2}°, failures {}\n    grid points {:.1}, line-search rollouts {:.2} per call, α = 1 in {} calls, no step in {}",
                 r.solver,
