@@ -3,6 +3,7 @@
 
 pub mod ad;
 pub mod check;
+mod dispatch;
 pub mod integrate;
 pub mod lqr;
 pub mod problem;

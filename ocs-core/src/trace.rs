@@ -1631,26 +1631,15 @@ fn value_pass(
     }
 }
 
-/// One chunk's forward pass: seeds, then every step in order. Compiled a second time for
-/// AVX2 and chosen at run time where the processor has it: the same arithmetic (no
-/// contraction into fused multiply-adds, so bit-identical results) in two 256-bit registers
-/// instead of four 128-bit ones. AVX-512 (one register) measured slower on this machine's
-/// Xeon: the core's clock drops under 512-bit work and takes the rest of the call with it.
-#[inline(never)]
-fn forward_pass(chunk: &Chunk, parts: &[[f64; 2]], d: &mut [[f64; LANES]]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the processor supports the enabled feature (checked just above).
-        unsafe { forward_pass_avx2(chunk, parts, d) };
-        return;
-    }
-    forward_pass_body(chunk, parts, d)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn forward_pass_avx2(chunk: &Chunk, parts: &[[f64; 2]], d: &mut [[f64; LANES]]) {
-    forward_pass_body(chunk, parts, d)
+crate::dispatch::avx2_dispatch! {
+    /// One chunk's forward pass: seeds, then every step in order. Compiled a second time for
+    /// AVX2 and chosen at run time where the processor has it: the same arithmetic (no
+    /// contraction into fused multiply-adds, so bit-identical results) in two 256-bit registers
+    /// instead of four 128-bit ones. AVX-512 (one register) measured slower on this machine's
+    /// Xeon: the core's clock drops under 512-bit work and takes the rest of the call with it.
+    #[inline(never)]
+    fn forward_pass[](chunk: &Chunk, parts: &[[f64; 2]], d: &mut [[f64; LANES]])
+    where [] => forward_pass_body;
 }
 
 #[inline(always)]

@@ -672,100 +672,56 @@ pub(crate) fn discrete_step<const NX: usize, const NU: usize>(
     true
 }
 
-/// One segment as [`backward_range`] takes it (both ends' reduced data, then the step), with
-/// its processor dispatch: what `bench::DiscreteSegment` times.
-pub(crate) fn segment_step<const NX: usize, const NU: usize>(
-    d0: &mut ReducedLq<NX, NU>,
-    d1: &mut ReducedLq<NX, NU>,
-    p0: &ProjectedLq<NX, NU>,
-    p1: &ProjectedLq<NX, NU>,
-    h: f64,
-    y: &mut RiccatiState<NX>,
-    scratch: &mut DiscreteScratch<NX, NU>,
-) -> bool {
-    #[inline(always)]
-    fn body<const NX: usize, const NU: usize>(
+crate::dispatch::avx2_dispatch! {
+    /// One segment as [`backward_range`] takes it (both ends' reduced data, then the step), with
+    /// its processor dispatch: what `bench::DiscreteSegment` times.
+    pub(crate) fn segment_step[const NX: usize, const NU: usize](
         d0: &mut ReducedLq<NX, NU>,
         d1: &mut ReducedLq<NX, NU>,
         p0: &ProjectedLq<NX, NU>,
         p1: &ProjectedLq<NX, NU>,
         h: f64,
         y: &mut RiccatiState<NX>,
-        s: &mut DiscreteScratch<NX, NU>,
-    ) -> bool {
-        d0.assign(p0);
-        d1.assign(p1);
-        discrete_step(d0, d1, h, y, &mut s.linear, &mut s.control)
-    }
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        #[target_feature(enable = "avx2")]
-        unsafe fn avx2<const NX: usize, const NU: usize>(
-            d0: &mut ReducedLq<NX, NU>,
-            d1: &mut ReducedLq<NX, NU>,
-            p0: &ProjectedLq<NX, NU>,
-            p1: &ProjectedLq<NX, NU>,
-            h: f64,
-            y: &mut RiccatiState<NX>,
-            s: &mut DiscreteScratch<NX, NU>,
-        ) -> bool {
-            body(d0, d1, p0, p1, h, y, s)
-        }
-        // SAFETY: the processor supports the enabled feature (checked just above).
-        return unsafe { avx2(d0, d1, p0, p1, h, y, scratch) };
-    }
-    body(d0, d1, p0, p1, h, y, scratch)
+        scratch: &mut DiscreteScratch<NX, NU>,
+    ) -> bool
+    where [] => segment_step_body;
 }
 
-/// The discrete backward pass over grid points `lo..=hi` from `end` at `hi` (plus the terminal
-/// cost if a mode ends there); `value[i]` is grid point `lo + i`. The same contract as the
-/// adaptive [`backward_range`](super::backward_range); `accepted` counts the segments.
-///
-/// Compiled a second time for AVX2 and chosen at run time where the processor has it: the
-/// same operations in the same order (no fused multiply-adds), so bit-identical results.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn backward_range<Sys, const NX: usize, const NU: usize>(
-    charges: &Charges<'_, Sys, NX>,
-    traj: &Trajectory<NX, NU>,
-    proj: &[ProjectedLq<NX, NU>],
-    value: &mut [RiccatiState<NX>],
-    scratch: &mut DiscreteScratch<NX, NU>,
-    term: &mut TerminalQuadratic<NX>,
-    lo: usize,
-    hi: usize,
-    end: &RiccatiState<NX>,
-) -> Result<IntegrationStats, SolverError>
-where
-    Sys: SwitchedSystem<NX, NU>,
-{
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the processor supports the enabled feature (checked just above).
-        return unsafe {
-            backward_range_avx2(charges, traj, proj, value, scratch, term, lo, hi, end)
-        };
-    }
-    backward_range_body(charges, traj, proj, value, scratch, term, lo, hi, end)
+#[inline(always)]
+fn segment_step_body<const NX: usize, const NU: usize>(
+    d0: &mut ReducedLq<NX, NU>,
+    d1: &mut ReducedLq<NX, NU>,
+    p0: &ProjectedLq<NX, NU>,
+    p1: &ProjectedLq<NX, NU>,
+    h: f64,
+    y: &mut RiccatiState<NX>,
+    s: &mut DiscreteScratch<NX, NU>,
+) -> bool {
+    d0.assign(p0);
+    d1.assign(p1);
+    discrete_step(d0, d1, h, y, &mut s.linear, &mut s.control)
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn backward_range_avx2<Sys, const NX: usize, const NU: usize>(
-    charges: &Charges<'_, Sys, NX>,
-    traj: &Trajectory<NX, NU>,
-    proj: &[ProjectedLq<NX, NU>],
-    value: &mut [RiccatiState<NX>],
-    scratch: &mut DiscreteScratch<NX, NU>,
-    term: &mut TerminalQuadratic<NX>,
-    lo: usize,
-    hi: usize,
-    end: &RiccatiState<NX>,
-) -> Result<IntegrationStats, SolverError>
-where
-    Sys: SwitchedSystem<NX, NU>,
-{
-    backward_range_body(charges, traj, proj, value, scratch, term, lo, hi, end)
+crate::dispatch::avx2_dispatch! {
+    /// The discrete backward pass over grid points `lo..=hi` from `end` at `hi` (plus the terminal
+    /// cost if a mode ends there); `value[i]` is grid point `lo + i`. The same contract as the
+    /// adaptive [`backward_range`](super::backward_range); `accepted` counts the segments.
+    ///
+    /// Compiled a second time for AVX2 and chosen at run time where the processor has it: the
+    /// same operations in the same order (no fused multiply-adds), so bit-identical results.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn backward_range[Sys, const NX: usize, const NU: usize](
+        charges: &Charges<'_, Sys, NX>,
+        traj: &Trajectory<NX, NU>,
+        proj: &[ProjectedLq<NX, NU>],
+        value: &mut [RiccatiState<NX>],
+        scratch: &mut DiscreteScratch<NX, NU>,
+        term: &mut TerminalQuadratic<NX>,
+        lo: usize,
+        hi: usize,
+        end: &RiccatiState<NX>,
+    ) -> Result<IntegrationStats, SolverError>
+    where [Sys: SwitchedSystem<NX, NU>] => backward_range_body;
 }
 
 #[inline(always)]

@@ -244,37 +244,23 @@ fn symmetrise<const N: usize>(m: &mut SMatrix<f64, N, N>) {
     }
 }
 
-/// The projection for a diagonal `R` whose constraint rows from `count` on are zero (checked
-/// by the caller): the general path's operations on the nonzero entries only.
-///
-/// Matrices are handled by their columns (`m.data.0[j]`), fixed-length arrays: the products
-/// are sums of columns (for `B C̃`, when `B` has fewer nonzeros than `C̃`, of rows of `C̃`)
-/// scaled by single entries, and the `tr_mul`s are dots for a whole row of the result at once
-/// (from `C̃ᵀ`), so the compiler vectorises across the independent output entries.
-///
-/// Compiled a second time for AVX2 and chosen at run time where the processor has it: the
-/// same operations in the same order (no fused multiply-adds), so bit-identical results.
-pub(super) fn project_diagonal<const NX: usize, const NU: usize>(
-    p: &mut ProjectedLq<NX, NU>,
-    lq: &LqPoint<NX, NU>,
-    rho: f64,
-) -> Result<(), ProjectionFailure> {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the processor supports the enabled feature (checked just above).
-        return unsafe { project_diagonal_avx2(p, lq, rho) };
-    }
-    project_diagonal_body(p, lq, rho)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn project_diagonal_avx2<const NX: usize, const NU: usize>(
-    p: &mut ProjectedLq<NX, NU>,
-    lq: &LqPoint<NX, NU>,
-    rho: f64,
-) -> Result<(), ProjectionFailure> {
-    project_diagonal_body(p, lq, rho)
+crate::dispatch::avx2_dispatch! {
+    /// The projection for a diagonal `R` whose constraint rows from `count` on are zero (checked
+    /// by the caller): the general path's operations on the nonzero entries only.
+    ///
+    /// Matrices are handled by their columns (`m.data.0[j]`), fixed-length arrays: the products
+    /// are sums of columns (for `B C̃`, when `B` has fewer nonzeros than `C̃`, of rows of `C̃`)
+    /// scaled by single entries, and the `tr_mul`s are dots for a whole row of the result at once
+    /// (from `C̃ᵀ`), so the compiler vectorises across the independent output entries.
+    ///
+    /// Compiled a second time for AVX2 and chosen at run time where the processor has it: the
+    /// same operations in the same order (no fused multiply-adds), so bit-identical results.
+    pub(super) fn project_diagonal[const NX: usize, const NU: usize](
+        p: &mut ProjectedLq<NX, NU>,
+        lq: &LqPoint<NX, NU>,
+        rho: f64,
+    ) -> Result<(), ProjectionFailure>
+    where [] => project_diagonal_body;
 }
 
 #[inline(always)]
