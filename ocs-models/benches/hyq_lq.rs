@@ -58,11 +58,11 @@ fn bench(c: &mut Criterion) {
     g.finish();
 
     // The solver's constraint projection of that point (`ProjectedLq::project`: HyQ's
-    // diagonal R takes the structured path), against the dense reference path.
+    // diagonal R takes the sparse path, by the blocks of D), against the dense reference path.
     let mut g = c.benchmark_group("hyq_projection");
     hyq.lq_model(mode, t, &x, &u, &mut lq).unwrap();
     let mut proj = ProjectedLq::default();
-    g.bench_function("structured", |b| {
+    g.bench_function("sparse", |b| {
         b.iter(|| proj.project(black_box(&lq), 0.0).unwrap())
     });
     g.bench_function("dense", |b| {

@@ -730,11 +730,24 @@ fn weights_and_settings_round_trip_through_toml() {
     assert!(HyqSettings::from_toml_str("[weights.input]\nscale = 1.0\ncontact_force = [0.0, 1.0, 1.0]\njoint_velocity = [1.0, 1.0, 1.0]\n").is_err());
 }
 
-/// The solver's projection of HyQ's LQ points takes the structured path (diagonal `R`); it must
-/// give the dense path's numbers bitwise, in every mode, for the default and the walking model,
-/// also with inequality rows pinned as equalities as the solver does for projected inputs.
+/// `max |a − b|` over `max(|b|, 1)` entrywise.
+fn rel_error<const R: usize, const C: usize>(
+    a: &nalgebra::SMatrix<f64, R, C>,
+    b: &nalgebra::SMatrix<f64, R, C>,
+) -> f64 {
+    a.iter()
+        .zip(b.iter())
+        .map(|(x, y)| (x - y).abs() / y.abs().max(1.0))
+        .fold(0.0, f64::max)
+}
+
+/// The solver's projection of HyQ's LQ points takes the sparse path (diagonal `R`, `D` in
+/// blocks); it must give the dense path's numbers to rounding (1e-9 relative to each entry or
+/// absolute below 1), in every mode, for the default and the walking model, also with
+/// inequality rows pinned as equalities as the solver does for projected inputs, and fail
+/// where the dense path fails.
 #[test]
-fn the_structured_projection_equals_the_dense_one_on_hyq_points() {
+fn the_sparse_projection_equals_the_dense_one_on_hyq_points() {
     use ocs_core::slq::riccati::ProjectedLq;
     for (name, hyq) in [("default", Hyq::default()), ("walking", walking_model())] {
         let mut lq = hyq.create_lq_point();
@@ -759,7 +772,23 @@ fn the_structured_projection_equals_the_dense_one_on_hyq_points() {
                 let (a, b) = (fast.project(&l, 2.0), dense.project_dense(&l, 2.0));
                 assert_eq!(a, b, "{name} point {k} ({:?}), {pin} pinned", p.mode);
                 if a.is_ok() {
-                    assert_eq!(fast, dense, "{name} point {k} ({:?}), {pin} pinned", p.mode);
+                    let what = format!("{name} point {k} ({:?}), {pin} pinned", p.mode);
+                    let err = [
+                        rel_error(&fast.a, &dense.a),
+                        rel_error(&fast.q, &dense.q),
+                        rel_error(&fast.qv, &dense.qv),
+                        rel_error(&fast.w, &dense.w),
+                        rel_error(&fast.c, &dense.c),
+                        rel_error(&fast.e, &dense.e),
+                        rel_error(&fast.cre, &dense.cre),
+                        (fast.ere - dense.ere).abs() / dense.ere.abs().max(1.0),
+                    ];
+                    assert!(err.iter().all(|&e| e < 1e-9), "{what}: {err:?}");
+                    assert_eq!(
+                        (fast.b, fast.pt, fast.r),
+                        (dense.b, dense.pt, dense.r),
+                        "{what}"
+                    );
                 }
             }
         }

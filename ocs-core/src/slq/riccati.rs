@@ -30,7 +30,7 @@
 //! integrates only the predicted change `ṡ₀ = ½ mᵀWm − ½ ẽᵀRẽ + ẽᵀm`. The controller of lines 31–32 is `L = −WM − C̃`, `l = −W(𝐫 + Bᵀ𝐬)`,
 //! `lₑ = −WBᵀ𝐬ₑ − ẽ`, applied as `u = ū + αl + lₑ + L(x − x̄)`.
 
-mod structured;
+mod sparse;
 
 use crate::integrate::{scaled_error_slice, OdeState};
 use crate::problem::LqPoint;
@@ -159,23 +159,24 @@ fn rank_deficient<const NU: usize>(l: &SMatrix<f64, NU, NU>, nc: usize) -> bool 
 impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
     /// Projects the LQ model of one point (module docs); `rho` is the state-only penalty.
     ///
-    /// A diagonal `R` (HyQ's, the cartpole's) takes a path that skips the exact zeros of the
-    /// data (`riccati/structured.rs`): the same numbers as [`ProjectedLq::project_dense`],
-    /// ~3.7× faster on a HyQ point.
+    /// A diagonal `R` (HyQ's, the cartpole's) takes a path that splits `D` into its blocks
+    /// (`riccati/sparse.rs`): the numbers of [`ProjectedLq::project_dense`] to rounding (bit
+    /// for bit without constraints and with one input), ~1.9× faster than the previous
+    /// zero-skipping kernel and ~9× faster than the dense path on a HyQ trot point.
     pub fn project(&mut self, lq: &LqPoint<NX, NU>, rho: f64) -> Result<(), ProjectionFailure> {
         self.w_rank = None;
         let eq = &lq.state_input_eq;
-        if structured::is_diagonal(&lq.cost.duu)
+        if sparse::is_diagonal(&lq.cost.duu)
             && eq.count <= NU
-            && structured::rows_are_zero(&eq.d, eq.count)
+            && sparse::rows_are_zero(&eq.d, eq.count)
         {
-            structured::project_diagonal(self, lq, rho)
+            sparse::project_sparse(self, lq, rho)
         } else {
             self.project_dense(lq, rho)
         }
     }
 
-    /// [`ProjectedLq::project`] for any `R`, with dense products: the reference the structured
+    /// [`ProjectedLq::project`] for any `R`, with dense products: the reference the sparse
     /// path is tested against.
     pub fn project_dense(
         &mut self,
@@ -822,7 +823,75 @@ pub(crate) mod tests {
         lq
     }
 
-    fn structured_matches_dense<const NX: usize, const NU: usize>(nc: usize, seed: u64) {
+    /// A random point shaped like a HyQ trot's: diagonal `R`, `ns` singleton constraint rows
+    /// (one nonzero, in a column of its own, `C`'s row zero as for a force held at zero), `nd`
+    /// rows coupled over the last `NU / 2` columns, the remaining columns free.
+    fn legged_point<const NX: usize, const NU: usize>(
+        rng: &mut Rng,
+        ns: usize,
+        nd: usize,
+    ) -> LqPoint<NX, NU> {
+        let mut lq = random_structured_point::<NX, NU>(rng, ns + nd, false);
+        let eq = &mut lq.state_input_eq;
+        eq.d.fill(0.0);
+        let half = NU / 2;
+        for i in 0..ns {
+            // Spread over the first half (a stance foot's forces stay free between them).
+            let j = (i * half) / ns.max(1);
+            eq.d[(i, j)] = 1.0 + rng.next().abs();
+            eq.c.row_mut(i).fill(0.0);
+        }
+        for i in ns..ns + nd {
+            for j in half..NU {
+                eq.d[(i, j)] = rng.next();
+            }
+        }
+        lq
+    }
+
+    /// `project` (the sparse path for a diagonal `R`) against `project_dense` to rounding.
+    fn sparse_matches_dense<const NX: usize, const NU: usize>(lq: &LqPoint<NX, NU>, what: &str) {
+        let (mut fast, mut slow) = (ProjectedLq::default(), ProjectedLq::default());
+        fast.project(lq, 3.0).unwrap();
+        slow.project_dense(lq, 3.0).unwrap();
+        let tol = 1e-10;
+        close(&dense(&fast.a), &dense(&slow.a), tol, &format!("Ã {what}"));
+        close(&dense(&fast.q), &dense(&slow.q), tol, &format!("Q̃ {what}"));
+        close(
+            &dense(&fast.qv),
+            &dense(&slow.qv),
+            tol,
+            &format!("q̃ {what}"),
+        );
+        close(&dense(&fast.w), &dense(&slow.w), tol, &format!("W {what}"));
+        close(&dense(&fast.c), &dense(&slow.c), tol, &format!("C̃ {what}"));
+        close(&dense(&fast.e), &dense(&slow.e), tol, &format!("ẽ {what}"));
+        close(
+            &dense(&fast.cre),
+            &dense(&slow.cre),
+            tol,
+            &format!("C̃ᵀRẽ {what}"),
+        );
+        let ere = DMatrix::from_element(1, 1, slow.ere);
+        close(
+            &DMatrix::from_element(1, 1, fast.ere),
+            &ere,
+            tol,
+            &format!("ẽᵀRẽ {what}"),
+        );
+        // Copied unchanged.
+        assert_eq!(
+            (fast.b, fast.pt, fast.r),
+            (slow.b, slow.pt, slow.r),
+            "{what}"
+        );
+        assert!(
+            fast.q == fast.q.transpose() && fast.w == fast.w.transpose(),
+            "{what}"
+        );
+    }
+
+    fn random_sparse_matches_dense<const NX: usize, const NU: usize>(nc: usize, seed: u64) {
         let mut rng = Rng(seed);
         let mut lq = random_structured_point::<NX, NU>(&mut rng, nc, seed % 4 == 1);
         if seed % 5 == 2 {
@@ -830,27 +899,35 @@ pub(crate) mod tests {
             lq.state_eq.f = rng.mat(1.0);
             lq.state_eq.h = rng.mat(1.0);
         }
-        let (mut fast, mut dense) = (ProjectedLq::default(), ProjectedLq::default());
-        fast.project(&lq, 3.0).unwrap();
-        dense.project_dense(&lq, 3.0).unwrap();
-        // Bitwise: `==` on f64 (a zero's sign aside).
-        assert_eq!(fast, dense, "NX {NX}, NU {NU}, nc {nc}, seed {seed}");
+        sparse_matches_dense(&lq, &format!("NX {NX}, NU {NU}, nc {nc}, seed {seed}"));
     }
 
     #[test]
-    fn the_structured_projection_equals_the_dense_one_bitwise() {
+    fn the_sparse_projection_equals_the_dense_one() {
         for seed in 0..40 {
-            structured_matches_dense::<24, 24>([0, 1, 7, 14, 18, 23, 24][seed as usize % 7], seed);
-            structured_matches_dense::<6, 4>(seed as usize % 5, seed);
-            structured_matches_dense::<5, 3>(seed as usize % 4, seed);
-            structured_matches_dense::<4, 1>(seed as usize % 2, seed);
-            structured_matches_dense::<9, 10>(seed as usize % 11, seed);
-            structured_matches_dense::<12, 17>(seed as usize % 18, seed);
+            random_sparse_matches_dense::<24, 24>(
+                [0, 1, 7, 14, 18, 23, 24][seed as usize % 7],
+                seed,
+            );
+            random_sparse_matches_dense::<6, 4>(seed as usize % 5, seed);
+            random_sparse_matches_dense::<5, 3>(seed as usize % 4, seed);
+            random_sparse_matches_dense::<4, 1>(seed as usize % 2, seed);
+            random_sparse_matches_dense::<9, 10>(seed as usize % 11, seed);
+            random_sparse_matches_dense::<12, 17>(seed as usize % 18, seed);
+        }
+        // The three kinds of column at once: a trot's 6 + 8 rows, a stance's 0 + 12, a swing
+        // of all four feet's 12 + 4, and singletons alone.
+        for seed in 0..20 {
+            for (ns, nd) in [(6, 8), (0, 12), (12, 4), (5, 0), (1, 1)] {
+                let mut rng = Rng(1000 + seed);
+                let lq = legged_point::<24, 24>(&mut rng, ns, nd);
+                sparse_matches_dense(&lq, &format!("legged ns {ns}, nd {nd}, seed {seed}"));
+            }
         }
     }
 
     #[test]
-    fn the_structured_projection_fails_where_the_dense_one_does() {
+    fn the_sparse_projection_fails_where_the_dense_one_does() {
         let mut rng = Rng(5);
         let mut lq = random_structured_point::<6, 4>(&mut rng, 2, false);
         let mut p = ProjectedLq::default();
@@ -859,6 +936,18 @@ pub(crate) mod tests {
             l.cost.duu[(2, 2)] = bad;
             assert_eq!(p.project(&l, 0.0), Err(ProjectionFailure::InputCost));
             assert_eq!(p.project_dense(&l, 0.0), Err(ProjectionFailure::InputCost));
+        }
+        // A NaN in D, in a singleton row and in a coupled one.
+        for (i, j) in [(0, 0), (1, 1)] {
+            let mut l = lq.clone();
+            l.state_input_eq.d.row_mut(0).fill(0.0);
+            l.state_input_eq.d[(0, 0)] = 1.0;
+            l.state_input_eq.d[(i, j)] = f64::NAN;
+            assert_eq!(p.project(&l, 0.0), Err(ProjectionFailure::Constraints));
+            assert_eq!(
+                p.project_dense(&l, 0.0),
+                Err(ProjectionFailure::Constraints)
+            );
         }
         // Dependent rows.
         for j in 0..4 {
