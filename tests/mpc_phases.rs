@@ -13,8 +13,9 @@ fn a_plans_phase_times_are_its_solves_and_fit_in_the_call() {
         ..MpcSettings::default()
     };
     let mut mpc = HyqMpc::new(hyq, settings, Task::TrotInPlace, x0).unwrap();
-    for (k, t) in [0.0, 1.0 / 60.0, 2.0 / 60.0].into_iter().enumerate() {
-        let plan = mpc.plan(t, &x0).unwrap();
+    let mut warm_shares = Vec::new();
+    for k in 0..6 {
+        let plan = mpc.plan(k as f64 / 60.0, &x0).unwrap();
         let p = plan.phase_ms;
         let sum = p.forward + p.lq + p.backward + p.line_search;
         println!(
@@ -31,11 +32,15 @@ fn a_plans_phase_times_are_its_solves_and_fit_in_the_call() {
             "{sum} ms of phases in a {} ms call",
             plan.solve_ms
         );
-        // The phases are most of a warm call (the rest: horizon, terminal value, warm start).
-        // Not of the first: ~40 % of its ~35 ms here is outside the phases, mostly the first
-        // touch of the new solver workspace (page faults, perf); under load it crossed half.
         if k > 0 {
-            assert!(sum > 0.5 * plan.solve_ms, "{sum} of {}", plan.solve_ms);
+            warm_shares.push(sum / plan.solve_ms);
         }
     }
+    // The phases are most of a warm call (the rest: horizon, terminal value, warm start). Not
+    // of the first: ~40 % of its ~35 ms here is outside the phases, mostly the first touch of
+    // the new solver workspace (page faults, perf). Judged on the best of five warm calls: a
+    // preemption outside the phases (this machine under load) makes any single call's share
+    // fall to ~0.5, a structural cost outside them would lower all five.
+    let best = warm_shares.iter().fold(0.0f64, |m, &v| m.max(v));
+    assert!(best > 0.6, "phase shares of the warm calls {warm_shares:?}");
 }
