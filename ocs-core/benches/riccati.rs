@@ -81,8 +81,9 @@ fn riccati_rhs_transposed(p: &ProjectedLq<N, N>, y: &RiccatiState<N>, dy: &mut R
 
 fn bench(c: &mut Criterion) {
     let (p, v) = data();
-    // The projection, general (dense R, cross term) and with HyQ's structure (diagonal R,
-    // P = 0), which takes the fast paths.
+    // The projection, general (dense R, cross term) and with a diagonal R and P = 0 as HyQ's,
+    // which takes the sparse path; this D is dense, one coupled block (the sparse path's least
+    // favourable case: a real HyQ point's D splits, `cargo bench -p ocs-models --bench hyq_lq`).
     let mut dense = hyq_like_point();
     let r = SMatrix::<f64, N, N>::from_fn(|i, j| 1e-3 * ((i * 7 + j * 3) as f64 * 0.11).sin());
     dense.cost.duu = r * r.transpose() + SMatrix::identity() * 1e-3;

@@ -584,15 +584,23 @@ impl<const NX: usize, const NU: usize> ControllerUpdate<NX, NU> {
         let z = p.w_factor.as_slice();
         let g = p.bz.as_slice();
         let cross = !p.pt.iter().all(|&x| x == 0.0);
-        // K = GᵀS + ZᵀPᵀ (r × NX), by rows: row c of GᵀS is g_cᵀS, entry j the dot with
-        // column j of S.
+        // K = GᵀS + ZᵀPᵀ (r × NX), by rows: row c of GᵀS is (S g_c)ᵀ (S is symmetric), summed
+        // over the nonzeros of g_c as columns of S (HyQ: G = BZ has about half its entries
+        // zero), which vectorises where a dot per entry does not.
         let mut k = SMatrix::<f64, NU, NX>::zeros();
         let s = v.s_mat.as_slice();
+        let mut sg = [0.0; NX];
         for c in 0..r {
             let gc = &g[c * NX..(c + 1) * NX];
             let zc = &z[c * NU..(c + 1) * NU];
-            for j in 0..NX {
-                let mut kj = dot(gc, &s[j * NX..(j + 1) * NX]);
+            sg.fill(0.0);
+            for (i, &gi) in gc.iter().enumerate() {
+                if gi != 0.0 {
+                    axpy(&mut sg, gi, &s[i * NX..(i + 1) * NX]);
+                }
+            }
+            for (j, &v) in sg.iter().enumerate() {
+                let mut kj = v;
                 if cross {
                     kj += dot(zc, &p.pt.as_slice()[j * NU..(j + 1) * NU]);
                 }
