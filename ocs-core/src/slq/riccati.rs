@@ -862,31 +862,18 @@ pub(crate) mod tests {
         let (mut fast, mut slow) = (ProjectedLq::default(), ProjectedLq::default());
         fast.project(lq, 3.0).unwrap();
         slow.project_dense(lq, 3.0).unwrap();
-        let tol = 1e-10;
-        close(&dense(&fast.a), &dense(&slow.a), tol, &format!("Ã {what}"));
-        close(&dense(&fast.q), &dense(&slow.q), tol, &format!("Q̃ {what}"));
-        close(
-            &dense(&fast.qv),
-            &dense(&slow.qv),
-            tol,
-            &format!("q̃ {what}"),
-        );
-        close(&dense(&fast.w), &dense(&slow.w), tol, &format!("W {what}"));
-        close(&dense(&fast.c), &dense(&slow.c), tol, &format!("C̃ {what}"));
-        close(&dense(&fast.e), &dense(&slow.e), tol, &format!("ẽ {what}"));
-        close(
-            &dense(&fast.cre),
-            &dense(&slow.cre),
-            tol,
-            &format!("C̃ᵀRẽ {what}"),
-        );
-        let ere = DMatrix::from_element(1, 1, slow.ere);
-        close(
-            &DMatrix::from_element(1, 1, fast.ere),
-            &ere,
-            tol,
-            &format!("ẽᵀRẽ {what}"),
-        );
+        let check = |a: DMatrix<f64>, b: DMatrix<f64>, name: &str| {
+            close(&a, &b, 1e-10, &format!("{name} {what}"))
+        };
+        check(dense(&fast.a), dense(&slow.a), "Ã");
+        check(dense(&fast.q), dense(&slow.q), "Q̃");
+        check(dense(&fast.qv), dense(&slow.qv), "q̃");
+        check(dense(&fast.w), dense(&slow.w), "W");
+        check(dense(&fast.c), dense(&slow.c), "C̃");
+        check(dense(&fast.e), dense(&slow.e), "ẽ");
+        check(dense(&fast.cre), dense(&slow.cre), "C̃ᵀRẽ");
+        let scalar = |v: f64| DMatrix::from_element(1, 1, v);
+        check(scalar(fast.ere), scalar(slow.ere), "ẽᵀRẽ");
         // Copied unchanged.
         assert_eq!(
             (fast.b, fast.pt, fast.r),
