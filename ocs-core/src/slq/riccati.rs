@@ -161,8 +161,9 @@ impl<const NX: usize, const NU: usize> ProjectedLq<NX, NU> {
     ///
     /// A diagonal `R` (HyQ's, the cartpole's) takes a path that splits `D` into its blocks
     /// (`riccati/sparse.rs`): the numbers of [`ProjectedLq::project_dense`] to rounding (bit
-    /// for bit without constraints and with one input), ~1.9× faster than the previous
-    /// zero-skipping kernel and ~9× faster than the dense path on a HyQ trot point.
+    /// for bit without constraints and with one input). On a HyQ trot point ~5 µs, against
+    /// ~12 µs for the previous zero-skipping kernel and ~46 µs for the dense path (`cargo bench
+    /// -p ocs-models --bench hyq_lq -- hyq_projection`).
     pub fn project(&mut self, lq: &LqPoint<NX, NU>, rho: f64) -> Result<(), ProjectionFailure> {
         self.w_rank = None;
         let eq = &lq.state_input_eq;
