@@ -20,11 +20,13 @@
 pub(crate) mod backward;
 mod error;
 mod junction;
+mod line_search;
 mod multipliers;
 pub mod riccati;
 pub(crate) mod rollout;
 mod settings;
 mod solution;
+mod workspace;
 
 pub use error::SolverError;
 pub use settings::{
@@ -33,18 +35,16 @@ pub use settings::{
 };
 pub use solution::{Fallbacks, IterationLog, Solution, Start, Status};
 
-use crate::integrate::{IntegrationStats, Integrator};
-use crate::problem::{
-    CostQuadratic, InequalityLq, LqPoint, Mode, Problem, SwitchedSystem, TerminalQuadratic,
-};
+use crate::integrate::IntegrationStats;
+use crate::problem::{CostQuadratic, InequalityLq, LqPoint, Mode, Problem, SwitchedSystem};
 use crate::trajectory::{
     all_finite, FinalValue, InputProjection, Policy, Trajectory, ValueFunction,
 };
 use backward::backward_pass;
 use backward::partitioned::{self as fastslq, Partition};
-use junction::JunctionScratch;
+use line_search::{line_search, predicted_change, Search};
 use multipliers::{phr, Multipliers};
-use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+use nalgebra::{DMatrix, SMatrix, SVector};
 use rayon::prelude::*;
 use riccati::{ControllerUpdate, ProjectedLq, ProjectionFailure, RiccatiState};
 use rollout::{relaxed_barrier, rollout, rollout_observed, Control, Horizon, Lagrangian, Rollout};
@@ -52,103 +52,7 @@ use solution::{record_policy, record_value};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
-
-/// Solver-owned buffers, allocated on first use and reused.
-struct Workspace<const NX: usize, const NU: usize> {
-    breaks: Vec<(f64, bool)>,
-    partition_starts: Vec<f64>,
-    partitions: Vec<Partition<NX, NU>>,
-    nominal: Rollout<NX, NU>,
-    candidates: Vec<Rollout<NX, NU>>,
-    candidate_failed: Vec<bool>,
-    /// LQ data of the points whose pinned inequalities the controller update reads again
-    /// (the other points' data is built in `lq_scratch`, and what is left here is stale).
-    lq: Vec<LqPoint<NX, NU>>,
-    /// One LQ point per solver thread, where the LQ phase builds the points it projects once.
-    lq_scratch: Vec<Mutex<LqPoint<NX, NU>>>,
-    /// The warm start's grid points in the order they became final, handed from its rollout
-    /// to the LQ model built meanwhile, and which have their LQ model ([`rollout_with_lq`]).
-    lq_queue: Mutex<Vec<(usize, LqAt<NX, NU>)>>,
-    lq_done: Vec<bool>,
-    /// `lq_done` holds for the current nominal (until its LQ phase has run).
-    lq_overlapped: bool,
-    proj: Vec<ProjectedLq<NX, NU>>,
-    /// Projection without the pinned inequalities, at points where some are pinned.
-    proj_free: Vec<ProjectedLq<NX, NU>>,
-    /// Number of inequality rows appended to the equalities at each point (projection method).
-    pinned: Vec<usize>,
-    value: Vec<RiccatiState<NX>>,
-    update: Vec<ControllerUpdate<NX, NU>>,
-    backward: Integrator<RiccatiState<NX>>,
-    interp: ProjectedLq<NX, NU>,
-    terminal: TerminalQuadratic<NX>,
-    inequality_capacity: usize,
-    /// Which curvature `lq`/`proj` hold for the current nominal: `Some(true)` the
-    /// Hamiltonian's, `Some(false)` Gauss-Newton's, `None` not computed yet.
-    lq_hamiltonian: Option<bool>,
-    /// The augmented-Lagrangian multipliers (kept across warm solves).
-    multipliers: Multipliers,
-    /// Constraint values for the multiplier update.
-    g2: SVector<f64, NX>,
-    h: DVector<f64>,
-    /// Linearised inequalities for the feasibility check of the initial nominal.
-    feasibility: InequalityLq,
-    state_capacity: usize,
-    /// Junction evaluations and the junction terms' expansions by time (augmented-Lagrangian
-    /// state-only equalities).
-    junction: Box<JunctionScratch<NX, NU>>,
-    junction_lq: Vec<(f64, TerminalQuadratic<NX>)>,
-}
-
-impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
-    fn new(settings: &SlqSettings, inequality_capacity: usize, state_capacity: usize) -> Self {
-        let batch = settings.line_search.batch;
-        let n_alpha = alpha_count(&settings.line_search);
-        let n_cand = batch.clamp(1, n_alpha);
-        Self {
-            breaks: Vec::new(),
-            partition_starts: Vec::new(),
-            partitions: Vec::new(),
-            nominal: Rollout::new(settings, inequality_capacity),
-            candidates: (0..n_cand)
-                .map(|_| Rollout::new(settings, inequality_capacity))
-                .collect(),
-            candidate_failed: vec![false; n_cand],
-            lq: Vec::new(),
-            lq_scratch: Vec::new(),
-            lq_queue: Mutex::new(Vec::new()),
-            lq_done: Vec::new(),
-            lq_overlapped: false,
-            proj: Vec::new(),
-            proj_free: Vec::new(),
-            pinned: Vec::new(),
-            value: Vec::new(),
-            update: Vec::new(),
-            backward: Integrator::new(settings.backward.clone(), &RiccatiState::default()),
-            interp: ProjectedLq::default(),
-            terminal: TerminalQuadratic::default(),
-            inequality_capacity,
-            lq_hamiltonian: None,
-            multipliers: Multipliers::new(state_capacity, inequality_capacity),
-            g2: SVector::zeros(),
-            h: DVector::zeros(inequality_capacity),
-            feasibility: InequalityLq::new(inequality_capacity, NX, NU),
-            state_capacity,
-            junction: Box::default(),
-            junction_lq: Vec::new(),
-        }
-    }
-}
-
-fn alpha_count(ls: &LineSearchSettings) -> usize {
-    let mut n = 0;
-    let mut a = ls.max_step;
-    while a >= ls.min_step * (1.0 - 1e-12) {
-        n += 1;
-        a *= 0.5;
-    }
-    n.max(1)
-}
+use workspace::Workspace;
 
 /// The SLQ solver: settings, a thread pool and a workspace, reused across solves.
 ///
@@ -1100,181 +1004,6 @@ fn controller_update<const NX: usize, const NU: usize>(ws: &mut Workspace<NX, NU
         });
 }
 
-/// What a line search found.
-struct Search {
-    /// The chosen candidate buffer (`None`: the step taken unrolled) and its step α.
-    chosen: Option<(Option<usize>, f64)>,
-    /// Rollouts made.
-    rollouts: usize,
-    /// The lowest finite merit among the candidates (∞ if none).
-    best_merit: f64,
-    /// Whether any candidate's inputs were projected onto the inequalities.
-    projected: bool,
-    /// Whether the time limit cut the search short.
-    timed_out: bool,
-    /// Whether `line_search.max_rollouts` cut it short.
-    capped: bool,
-}
-
-impl Search {
-    /// The step α taken without a line search (`line_search.enabled = false`, or a predicted
-    /// change below `line_search.skip_below`).
-    fn unchecked(alpha: f64) -> Self {
-        Self {
-            chosen: Some((None, alpha)),
-            rollouts: 0,
-            best_merit: f64::INFINITY,
-            projected: false,
-            timed_out: false,
-            capped: false,
-        }
-    }
-}
-
-/// Rolls out step candidates α = α_max, α_max/2, … in parallel batches and picks the one of
-/// the first batch with an acceptable candidate that has the lowest merit. Acceptable: the
-/// Armijo condition on the merit and, with `check_prediction` (FastSLQ), a merit within the
-/// relative tolerance of the one the value function predicts for the step,
-/// `V̂(α) = m₀ − (m₀ − V̂)(2α − α²)` (the LQ model's cost along the step).
-#[allow(clippy::too_many_arguments)]
-fn line_search<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
-    settings: &SlqSettings,
-    horizon: &Horizon<'_, NX>,
-    x0: &SVector<f64, NX>,
-    ws: &mut Workspace<NX, NU>,
-    n: usize,
-    rho: f64,
-    merit0: f64,
-    predicted: f64,
-    check_prediction: bool,
-    clock_solve: &Instant,
-) -> Result<Search, SolverError>
-where
-    Sys: SwitchedSystem<NX, NU>,
-{
-    let w_merit = settings.constraint_merit_weight;
-    let descent = (merit0 - predicted).max(0.0);
-    let ls = &settings.line_search;
-    let n_alpha = alpha_count(ls);
-    let batch = ws.candidates.len();
-    let mut out = Search {
-        chosen: None,
-        rollouts: 0,
-        best_merit: f64::INFINITY,
-        projected: false,
-        timed_out: false,
-        capped: false,
-    };
-    let mut first = 0;
-    while first < n_alpha && out.chosen.is_none() {
-        if first > 0 && out_of_time(settings, clock_solve) {
-            out.timed_out = true;
-            break;
-        }
-        let left = ls
-            .max_rollouts
-            .map_or(usize::MAX, |m| m.saturating_sub(out.rollouts));
-        if left == 0 {
-            out.capped = true;
-            break;
-        }
-        let count = batch.min(n_alpha - first).min(left);
-        // The nominal's merit (also after an operating-point start, whose m₀ is ∞) sets the
-        // scale of the divergence bound.
-        let reference = ws.nominal.summary.merit(rho, w_merit);
-        let update = &ws.update[..n];
-        let times = &ws.nominal.traj.times[..n];
-        let states = &ws.nominal.traj.states[..n];
-        ws.candidates[..count]
-            .par_iter_mut()
-            .zip(ws.candidate_failed[..count].par_iter_mut())
-            .enumerate()
-            .try_for_each(|(c, (ro, failed))| {
-                let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
-                let control = Control::Step {
-                    times,
-                    states,
-                    update,
-                    alpha,
-                };
-                // Far above the nominal's merit (the running merit is a lower bound of the
-                // final one when the cost is ≥ 0): a diverging candidate stops early instead
-                // of running to the step limit.
-                ro.merit_bound = if reference.is_finite() {
-                    reference + DIVERGENCE_FACTOR * (reference.abs() + 1.0)
-                } else {
-                    f64::INFINITY
-                };
-                let result = rollout(sys, horizon, x0, &control, settings, ro);
-                ro.merit_bound = f64::INFINITY;
-                match result {
-                    Ok(()) => {
-                        *failed = false;
-                        Ok(())
-                    }
-                    // A diverging candidate is a rejected step, not an error.
-                    Err(SolverError::Forward(_)) => {
-                        *failed = true;
-                        Ok(())
-                    }
-                    Err(e) => Err(e),
-                }
-            })?;
-        out.rollouts += count;
-        let mut best = f64::INFINITY;
-        for c in 0..count {
-            if ws.candidate_failed[c] {
-                continue;
-            }
-            let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
-            let m = ws.candidates[c].summary.merit(rho, w_merit);
-            if !m.is_finite() {
-                continue;
-            }
-            out.best_merit = out.best_merit.min(m);
-            out.projected |= ws.candidates[c].projected.iter().any(|&p| p);
-            let armijo = accepts(ls, merit0, m, alpha, descent);
-            // FastSLQ's check compares what the value function models: the merit without its
-            // `w ISE(g₁)` term (`s₀` predicts the cost of a step that meets the linearised
-            // constraints; the ISE left by the rollout's interpolation is not in it).
-            let modeled0 = merit0 - w_merit * ws.nominal.summary.ise1;
-            let modeled = m - w_merit * ws.candidates[c].summary.ise1;
-            let expected = modeled0 - (modeled0 - predicted) * (2.0 * alpha - alpha * alpha);
-            let close = !check_prediction
-                || (modeled - expected).abs()
-                    <= settings.partitions.prediction_tolerance * expected.abs().max(1e-12);
-            if armijo && close && m < best {
-                best = m;
-                out.chosen = Some((Some(c), alpha));
-            }
-        }
-        first += count;
-    }
-    Ok(out)
-}
-
-/// The relative change `|m̂₀ − V̂| / max(|m̂₀|, 1)` the value function predicts for the full
-/// step, of the modelled merit `m̂₀ = m₀ − w ISE(g₁)` (`s₀` has no ISE term; `ise_term` is
-/// `w ISE(g₁)` of the nominal).
-fn predicted_change(merit0: f64, ise_term: f64, predicted: f64) -> f64 {
-    let modeled0 = merit0 - ise_term;
-    (modeled0 - predicted).abs() / modeled0.abs().max(1.0)
-}
-
-/// The line search's acceptance test of a step `alpha` whose rollout has the merit `m`:
-/// `m ≤ m₀ − c α d + ε |m₀|` with the predicted descent `d = max(0, m₀ − V̂)`, Armijo's
-/// constant `c` and the relative slack `ε` ([`LineSearchSettings`]). An infinite `m₀` (an
-/// operating-point start, no rollout) accepts any finite `m`.
-fn accepts(ls: &LineSearchSettings, merit0: f64, m: f64, alpha: f64, descent: f64) -> bool {
-    merit0 == f64::INFINITY
-        || m <= merit0 - ls.armijo * alpha * descent + ls.merit_slack * merit0.abs()
-}
-
-/// How far above `|m₀| + 1` a line-search candidate's running merit may rise before the
-/// candidate counts as diverged.
-const DIVERGENCE_FACTOR: f64 = 1e3;
-
 /// Tolerance on `h` below which a projected inequality counts as active.
 const ACTIVE_TOLERANCE: f64 = 1e-6;
 
@@ -1706,26 +1435,6 @@ fn add_barrier<const NX: usize, const NU: usize>(lq: &mut LqPoint<NX, NU>, mu: f
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_merit_slack_admits_a_small_rise_and_nothing_more() {
-        let mut ls = LineSearchSettings::default();
-        let (m0, d) = (10.0, 2.0);
-        // Armijo alone: a decrease of at least c α d.
-        assert!(accepts(&ls, m0, m0 - 1e-4 * d, 1.0, d));
-        assert!(!accepts(&ls, m0, m0 - 0.5e-4 * d, 1.0, d));
-        assert!(!accepts(&ls, m0, m0 + 1e-9, 1.0, d));
-        ls.merit_slack = 0.02;
-        assert!(accepts(&ls, m0, m0 + 0.19, 1.0, d));
-        assert!(accepts(&ls, m0, m0 + 0.2 - 1e-4 * d, 1.0, d));
-        assert!(!accepts(&ls, m0, m0 + 0.21, 1.0, d));
-        // Relative to |m₀| for a negative merit too.
-        assert!(accepts(&ls, -m0, -m0 + 0.19, 1.0, d));
-        assert!(!accepts(&ls, -m0, -m0 + 0.21, 1.0, d));
-        // An operating start accepts any finite merit, a NaN never.
-        assert!(accepts(&ls, f64::INFINITY, 1e300, 1.0, 0.0));
-        assert!(!accepts(&ls, m0, f64::NAN, 1.0, d));
-    }
 
     #[test]
     fn all_finite_finds_every_non_finite_entry() {
