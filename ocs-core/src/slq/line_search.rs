@@ -1,4 +1,5 @@
-//! The line search over the step length α (step 3 of an iteration, line 33 of Algorithm 1).
+//! The line search over the step length α (step 3 of an iteration): rollouts of candidate
+//! steps in parallel batches, and the acceptance test.
 
 use super::rollout::{rollout, Control, Horizon};
 use super::workspace::{alpha_count, Workspace};

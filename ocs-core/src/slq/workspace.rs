@@ -2,10 +2,11 @@
 
 use super::backward::partitioned::Partition;
 use super::junction::JunctionScratch;
+use super::lq_phase::LqAt;
 use super::multipliers::Multipliers;
 use super::riccati::{ControllerUpdate, ProjectedLq, RiccatiState};
 use super::rollout::Rollout;
-use super::{LineSearchSettings, LqAt, SlqSettings};
+use super::{LineSearchSettings, SlqSettings};
 use crate::integrate::Integrator;
 use crate::problem::{InequalityLq, LqPoint, TerminalQuadratic};
 use nalgebra::{DVector, SVector};
