@@ -233,15 +233,7 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         Sys: SwitchedSystem<NX, NU>,
     {
         let tf = problem.final_time();
-        if !(t0.is_finite() && tf.is_finite() && tf > t0) {
-            return Err(SolverError::EmptyHorizon { t0, tf });
-        }
-        if let Some(index) = x0.iter().position(|v| !v.is_finite()) {
-            return Err(SolverError::NonFiniteInitialState {
-                index,
-                value: x0[index],
-            });
-        }
+        check_start(t0, tf, x0)?;
         let sys = &problem.system;
         let caps = sys.capacities();
         let (cap, state_cap) = (caps.inequality, caps.state);
@@ -307,6 +299,24 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         ws.partition_starts = starts;
         result
     }
+}
+
+/// Refuses an empty or non-finite horizon `[t0, tf]` and a non-finite initial state.
+fn check_start<const NX: usize>(
+    t0: f64,
+    tf: f64,
+    x0: &SVector<f64, NX>,
+) -> Result<(), SolverError> {
+    if !(t0.is_finite() && tf.is_finite() && tf > t0) {
+        return Err(SolverError::EmptyHorizon { t0, tf });
+    }
+    if let Some(index) = x0.iter().position(|v| !v.is_finite()) {
+        return Err(SolverError::NonFiniteInitialState {
+            index,
+            value: x0[index],
+        });
+    }
+    Ok(())
 }
 
 /// The policy the solver applies in its rollouts' projection, as the policy records it.

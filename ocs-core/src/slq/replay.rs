@@ -2,7 +2,7 @@
 
 use super::backward::partitioned as fastslq;
 use super::rollout::{rollout, Control, Horizon, Rollout};
-use super::{BackwardPass, SlqSettings, SolverError};
+use super::{check_start, BackwardPass, SlqSettings, SolverError};
 use crate::problem::{Problem, SwitchedSystem};
 use crate::trajectory::{FinalValue, InputProjection, Policy, Trajectory};
 use nalgebra::SVector;
@@ -42,15 +42,7 @@ where
 {
     settings.validate()?;
     let tf = problem.final_time();
-    if !(t0.is_finite() && tf.is_finite() && tf > t0) {
-        return Err(SolverError::EmptyHorizon { t0, tf });
-    }
-    if let Some(index) = x0.iter().position(|v| !v.is_finite()) {
-        return Err(SolverError::NonFiniteInitialState {
-            index,
-            value: x0[index],
-        });
-    }
+    check_start(t0, tf, x0)?;
     let sys = &problem.system;
     let mut breaks = Vec::new();
     let mut starts = Vec::new();
