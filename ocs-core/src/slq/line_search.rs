@@ -26,17 +26,36 @@ pub(super) struct Search {
 }
 
 impl Search {
-    /// The step α taken without a line search (`line_search.enabled = false`, or a predicted
-    /// change below `line_search.skip_below`).
-    pub(super) fn unchecked(alpha: f64) -> Self {
+    /// No step, nothing rolled out.
+    pub(super) fn empty() -> Self {
         Self {
-            chosen: Some((None, alpha)),
+            chosen: None,
             rollouts: 0,
             best_merit: f64::INFINITY,
             projected: false,
             timed_out: false,
             capped: false,
         }
+    }
+
+    /// The step α taken without a line search (`line_search.enabled = false`, or a predicted
+    /// change below `line_search.skip_below`).
+    pub(super) fn unchecked(alpha: f64) -> Self {
+        Self {
+            chosen: Some((None, alpha)),
+            ..Self::empty()
+        }
+    }
+
+    /// Adds a later search of the same iteration (after its direction was recomputed): the
+    /// later's step, the counts and findings of both.
+    pub(super) fn merge(&mut self, later: Search) {
+        self.rollouts += later.rollouts;
+        self.chosen = later.chosen;
+        self.best_merit = self.best_merit.min(later.best_merit);
+        self.projected |= later.projected;
+        self.timed_out = later.timed_out;
+        self.capped |= later.capped;
     }
 }
 
@@ -67,14 +86,7 @@ where
     let ls = &settings.line_search;
     let n_alpha = alpha_count(ls);
     let batch = ws.candidates.len();
-    let mut out = Search {
-        chosen: None,
-        rollouts: 0,
-        best_merit: f64::INFINITY,
-        projected: false,
-        timed_out: false,
-        capped: false,
-    };
+    let mut out = Search::empty();
     let mut first = 0;
     while first < n_alpha && out.chosen.is_none() {
         if first > 0 && out_of_time(settings, clock_solve) {

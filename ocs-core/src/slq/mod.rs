@@ -40,7 +40,7 @@ pub use solution::{Fallbacks, IterationLog, Solution, Start, Status};
 
 use crate::integrate::IntegrationStats;
 use crate::problem::{InequalityLq, Problem, SwitchedSystem};
-use crate::trajectory::{FinalValue, InputProjection, Policy, Trajectory};
+use crate::trajectory::{FinalValue, InputProjection, Policy, Trajectory, ValueFunction};
 use backward::backward_pass;
 use backward::partitioned::{self as fastslq, Partition};
 use line_search::{line_search, predicted_change, Search};
@@ -368,6 +368,70 @@ struct Direction {
     mismatch: f64,
 }
 
+impl Direction {
+    /// Adds the counts and times of the sequential direction that replaced this partitioned
+    /// one; the Riccati time stays the partitioned attempt's ([`IterationLog::riccati_ms`]).
+    fn add_sequential(&mut self, seq: Direction) {
+        self.stats += seq.stats;
+        self.mismatch = 0.0;
+        self.backward_ms += seq.backward_ms;
+        self.lq_ms += seq.lq_ms;
+    }
+}
+
+/// What the phases of one iteration read: the problem around the current nominal.
+struct Iteration<'a, Sys, const NX: usize> {
+    sys: &'a Sys,
+    settings: &'a SlqSettings,
+    /// The horizon with this iteration's multiplier terms.
+    horizon: &'a Horizon<'a, NX>,
+    x0: &'a SVector<f64, NX>,
+    /// Grid points of the nominal.
+    n: usize,
+    /// The state-only penalty ρ.
+    rho: f64,
+    /// The nominal is the operating point held still, no rollout.
+    operating: bool,
+    /// Started with the solve, for `time_limit`.
+    clock: &'a Instant,
+}
+
+/// The backward pass and curvature of an iteration's direction, and the downgrades that led
+/// there.
+struct Passes {
+    partitioned: bool,
+    hamiltonian: bool,
+    fallbacks: Fallbacks,
+}
+
+impl Passes {
+    /// What the settings ask for, where the previous value function (of the previous
+    /// iteration, or of the previous solve of a warm start) allows it: FastSLQ integrates its
+    /// partitions at once from it, else it sweeps sequentially; the Hamiltonian curvature needs
+    /// it as the costate.
+    fn choose<const NX: usize, const NU: usize>(
+        settings: &SlqSettings,
+        horizon: &Horizon<'_, NX>,
+        partitions: &[Partition<NX, NU>],
+        value: &ValueFunction<NX>,
+        fast: bool,
+    ) -> Self {
+        let mut fallbacks = Fallbacks::default();
+        let have_value = !value.times.is_empty();
+        let partitioned = fast && have_value && fastslq::boundaries_covered(partitions, value);
+        fallbacks.no_previous_value = fast && partitions.len() > 1 && !partitioned;
+        let wants_hamiltonian = settings.hessian == HessianApproximation::Hamiltonian;
+        let hamiltonian =
+            wants_hamiltonian && have_value && value.covers(horizon.t0) && value.covers(horizon.tf);
+        fallbacks.no_costate = wants_hamiltonian && !hamiltonian;
+        Self {
+            partitioned,
+            hamiltonian,
+            fallbacks,
+        }
+    }
+}
+
 /// The SLQ iterations of one solve, in three named phases per iteration:
 /// [`compute_direction`] (LQ model, backward pass, controller update, with logged
 /// fallbacks), [`try_step`] (line search; a partitioned direction that finds no step is
@@ -505,116 +569,32 @@ where
         // iteration's ρ and multipliers): the LQ phase skips those.
         let ready = std::mem::take(&mut lq_ready);
         ws.lq_overlapped = ready > 0;
-        let mut fallbacks = Fallbacks::default();
-        // FastSLQ integrates its partitions at once from the previous value function (of the
-        // previous iteration, or of the previous solve of a warm start); without one it sweeps
-        // sequentially. The Hamiltonian curvature needs it as the costate.
-        let have_value = !sol.value.times.is_empty();
-        let mut partitioned =
-            fast && have_value && fastslq::boundaries_covered(&ws.partitions, &sol.value);
-        fallbacks.no_previous_value = fast && ws.partitions.len() > 1 && !partitioned;
-        let wants_hamiltonian = settings.hessian == HessianApproximation::Hamiltonian;
-        let mut hamiltonian = wants_hamiltonian
-            && have_value
-            && sol.value.covers(horizon.t0)
-            && sol.value.covers(horizon.tf);
-        fallbacks.no_costate = wants_hamiltonian && !hamiltonian;
-
-        // --- Phase 1: the direction.
-        let mut dir = compute_direction(
+        let mut passes = Passes::choose(settings, horizon, &ws.partitions, &sol.value, fast);
+        let it = Iteration {
             sys,
             settings,
             horizon,
-            ws,
-            sol,
+            x0,
             n,
             rho,
             operating,
-            &mut partitioned,
-            &mut hamiltonian,
-            &mut fallbacks,
-        )?;
+            clock: &clock_solve,
+        };
 
-        // --- Phase 2: the step. An operating nominal is no rollout: any finite candidate
-        // improves on it.
-        let clock = Instant::now();
-        let merit0 = if operating {
-            f64::INFINITY
-        } else {
-            ws.nominal.summary.merit(rho, w_merit)
-        };
-        let mut predicted = ws.value[0].s0;
-        // Without the line search (real-time iteration), or where the LQ model predicts too
-        // small a change for the rollouts to resolve, the full step is taken unrolled; an
-        // operating nominal is no rollout, so its step is always searched.
-        let unchecked = !operating
-            && (!settings.line_search.enabled
-                || predicted_change(merit0, w_merit * ws.nominal.summary.ise1, predicted)
-                    < settings.line_search.skip_below);
-        let mut search = if unchecked {
-            Search::unchecked(settings.line_search.max_step)
-        } else {
-            line_search(
-                sys,
-                settings,
-                horizon,
-                x0,
-                ws,
-                n,
-                rho,
-                merit0,
-                predicted,
-                partitioned,
-                &clock_solve,
-            )?
-        };
-        if search.chosen.is_none() && partitioned {
-            // The partitioned pass's value may be too far from this iteration's: redo it
-            // sequentially (on the same LQ model) before giving up.
-            partitioned = false;
-            fallbacks.partitioned_to_sequential = true;
-            let more = compute_direction(
-                sys,
-                settings,
-                horizon,
-                ws,
-                sol,
-                n,
-                rho,
-                operating,
-                &mut partitioned,
-                &mut hamiltonian,
-                &mut fallbacks,
-            )?;
-            dir.stats += more.stats;
-            dir.mismatch = 0.0;
-            dir.backward_ms += more.backward_ms;
-            dir.lq_ms += more.lq_ms;
-            predicted = ws.value[0].s0;
-            let again = line_search(
-                sys,
-                settings,
-                horizon,
-                x0,
-                ws,
-                n,
-                rho,
-                merit0,
-                predicted,
-                false,
-                &clock_solve,
-            )?;
-            search.rollouts += again.rollouts;
-            search.chosen = again.chosen;
-            search.best_merit = search.best_merit.min(again.best_merit);
-            search.projected |= again.projected;
-            search.timed_out = again.timed_out;
-            search.capped |= again.capped;
-        }
-        let line_search_ms = clock.elapsed().as_secs_f64() * 1e3;
+        // --- Phase 1: the direction.
+        let mut dir = compute_direction(&it, ws, sol, &mut passes)?;
+
+        // --- Phase 2: the step.
+        let Step {
+            ref search,
+            merit0,
+            predicted,
+            unchecked,
+            ms: line_search_ms,
+        } = try_step(&it, ws, sol, &mut dir, &mut passes)?;
         for p in &ws.partitions {
             sol.partition_backward_ms
-                .push(if partitioned { p.ms } else { 0.0 });
+                .push(if passes.partitioned { p.ms } else { 0.0 });
         }
 
         // --- The iterate: the policy of the accepted step and the rollout it produced; with
@@ -651,9 +631,9 @@ where
             forward_steps,
             backward_steps: dir.stats.accepted,
             line_search_rollouts: search.rollouts,
-            partitioned,
-            hamiltonian,
-            fallbacks,
+            partitioned: passes.partitioned,
+            hamiltonian: passes.hamiltonian,
+            fallbacks: passes.fallbacks,
             projection_active,
             boundary_mismatch: dir.mismatch,
             forward_ms,
@@ -766,6 +746,87 @@ where
     Ok(())
 }
 
+/// What phase 2 found: the step, and what the convergence test compares it with.
+struct Step {
+    search: Search,
+    /// The nominal's merit m₀ (∞ for an operating nominal).
+    merit0: f64,
+    /// The cost the value function predicts for the full step.
+    predicted: f64,
+    /// The full step was taken unrolled ([`Search::unchecked`]).
+    unchecked: bool,
+    /// Wall time of the phase \[ms\].
+    ms: f64,
+}
+
+/// Phase 2 of an iteration: the step along `dir`, found by the line search. A partitioned
+/// direction that finds no step is recomputed sequentially into `dir` and searched again; the
+/// two searches count as one.
+fn try_step<Sys, const NX: usize, const NU: usize>(
+    it: &Iteration<'_, Sys, NX>,
+    ws: &mut Workspace<NX, NU>,
+    sol: &Solution<NX, NU>,
+    dir: &mut Direction,
+    passes: &mut Passes,
+) -> Result<Step, SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let settings = it.settings;
+    let w_merit = settings.constraint_merit_weight;
+    let clock = Instant::now();
+    // An operating nominal is no rollout: any finite candidate improves on it.
+    let merit0 = if it.operating {
+        f64::INFINITY
+    } else {
+        ws.nominal.summary.merit(it.rho, w_merit)
+    };
+    let mut predicted = ws.value[0].s0;
+    // Without the line search (real-time iteration), or where the LQ model predicts too
+    // small a change for the rollouts to resolve, the full step is taken unrolled; an
+    // operating nominal is no rollout, so its step is always searched.
+    let unchecked = !it.operating
+        && (!settings.line_search.enabled
+            || predicted_change(merit0, w_merit * ws.nominal.summary.ise1, predicted)
+                < settings.line_search.skip_below);
+    let search = if unchecked {
+        Search::unchecked(settings.line_search.max_step)
+    } else {
+        let mut search = Search::empty();
+        loop {
+            search.merge(line_search(
+                it.sys,
+                settings,
+                it.horizon,
+                it.x0,
+                ws,
+                it.n,
+                it.rho,
+                merit0,
+                predicted,
+                passes.partitioned,
+                it.clock,
+            )?);
+            if search.chosen.is_some() || !passes.partitioned {
+                break search;
+            }
+            // The partitioned pass's value may be too far from this iteration's: redo it
+            // sequentially (on the same LQ model) before giving up.
+            passes.partitioned = false;
+            passes.fallbacks.partitioned_to_sequential = true;
+            dir.add_sequential(compute_direction(it, ws, sol, passes)?);
+            predicted = ws.value[0].s0;
+        }
+    };
+    Ok(Step {
+        search,
+        merit0,
+        predicted,
+        unchecked,
+        ms: clock.elapsed().as_secs_f64() * 1e3,
+    })
+}
+
 /// Copies a warm start's policy into the solution where no step has replaced it yet.
 fn adopt_start_policy<const NX: usize, const NU: usize>(
     start: &mut Option<&Policy<NX, NU>>,
@@ -802,26 +863,27 @@ fn final_riccati_state<const NX: usize, const NU: usize>(
 /// Phase 1 of an iteration: the LQ model and its projection (parallel over the points), the
 /// backward pass (sequential or partitioned) and the controller update. The LQ model is
 /// (re)computed when the Hamiltonian flag asks for other curvature than `ws.proj` holds.
-/// Fallbacks, each logged in `fallbacks`: a partitioned pass that diverges is redone
+/// Fallbacks, each logged in `passes.fallbacks`: a partitioned pass that diverges is redone
 /// sequentially; a Hamiltonian curvature that makes the pass diverge is replaced by
 /// Gauss-Newton's.
-#[allow(clippy::too_many_arguments)]
 fn compute_direction<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
-    settings: &SlqSettings,
-    horizon: &Horizon<'_, NX>,
+    it: &Iteration<'_, Sys, NX>,
     ws: &mut Workspace<NX, NU>,
     sol: &Solution<NX, NU>,
-    n: usize,
-    rho: f64,
-    operating: bool,
-    partitioned: &mut bool,
-    hamiltonian: &mut bool,
-    fallbacks: &mut Fallbacks,
+    passes: &mut Passes,
 ) -> Result<Direction, SolverError>
 where
     Sys: SwitchedSystem<NX, NU>,
 {
+    let Iteration {
+        sys,
+        settings,
+        horizon,
+        n,
+        rho,
+        operating,
+        ..
+    } = *it;
     let mut lq_ms = 0.0;
     let mut backward_ms = 0.0;
     let mut riccati_ms = 0.0;
@@ -844,9 +906,9 @@ where
         None => ws.junction_lq.clear(),
     }
     loop {
-        if lq_for != Some(*hamiltonian) {
+        if lq_for != Some(passes.hamiltonian) {
             let clock = Instant::now();
-            let costate = hamiltonian.then_some(&sol.value);
+            let costate = passes.hamiltonian.then_some(&sol.value);
             lq_step(
                 sys,
                 settings,
@@ -865,12 +927,21 @@ where
             )?;
             lq_ms += clock.elapsed().as_secs_f64() * 1e3;
             ws.lq_overlapped = false;
-            lq_for = Some(*hamiltonian);
+            lq_for = Some(passes.hamiltonian);
             ws.lq_hamiltonian = lq_for;
         }
         let clock = Instant::now();
         let end = final_riccati_state(horizon.final_value, &ws.nominal.traj);
-        match backward_pass(sys, settings, ws, &sol.value, &end, n, *partitioned, rho) {
+        match backward_pass(
+            sys,
+            settings,
+            ws,
+            &sol.value,
+            &end,
+            n,
+            passes.partitioned,
+            rho,
+        ) {
             Ok((s, mismatch)) => {
                 let ms = clock.elapsed().as_secs_f64() * 1e3;
                 riccati_ms += ms;
@@ -887,17 +958,17 @@ where
                 });
             }
             Err(SolverError::NonFiniteValueFunction { .. } | SolverError::Backward { .. })
-                if *partitioned || *hamiltonian =>
+                if passes.partitioned || passes.hamiltonian =>
             {
                 let ms = clock.elapsed().as_secs_f64() * 1e3;
                 riccati_ms += ms;
                 backward_ms += ms;
-                if *partitioned {
-                    *partitioned = false;
-                    fallbacks.partitioned_to_sequential = true;
+                if passes.partitioned {
+                    passes.partitioned = false;
+                    passes.fallbacks.partitioned_to_sequential = true;
                 } else {
-                    *hamiltonian = false;
-                    fallbacks.hamiltonian_to_gauss_newton = true;
+                    passes.hamiltonian = false;
+                    passes.fallbacks.hamiltonian_to_gauss_newton = true;
                 }
             }
             Err(e) => return Err(e),
