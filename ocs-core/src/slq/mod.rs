@@ -49,7 +49,7 @@ use multipliers::Multipliers;
 use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
 use riccati::{ControllerUpdate, ProjectedLq, RiccatiState};
-use rollout::{rollout, Control, Horizon, Lagrangian};
+use rollout::{rollout, Control, Horizon, Lagrangian, RolloutSummary};
 use solution::{record_policy, record_value};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -435,7 +435,7 @@ impl Passes {
 /// The SLQ iterations of one solve, in three named phases per iteration:
 /// [`compute_direction`] (LQ model, backward pass, controller update, with logged
 /// fallbacks), [`try_step`] (line search; a partitioned direction that finds no step is
-/// recomputed sequentially) and the convergence test of [`Status`].
+/// recomputed sequentially) and [`convergence`] (the test of [`Status`]).
 #[allow(clippy::too_many_arguments)]
 fn iterate<Sys, const NX: usize, const NU: usize>(
     sys: &Sys,
@@ -461,7 +461,6 @@ where
     let mut last_violation = f64::INFINITY;
     let state_al = settings.state_constraints == StateConstraintMethod::AugmentedLagrangian;
     let ineq_al = settings.inequality.augmented_lagrangian();
-    let uses_multipliers = state_al || ineq_al.is_some();
     // The horizon with the multipliers' terms, while they are not being updated.
     fn terms<'a, const NX: usize>(
         base: &Horizon<'a, NX>,
@@ -585,13 +584,7 @@ where
         let mut dir = compute_direction(&it, ws, sol, &mut passes)?;
 
         // --- Phase 2: the step.
-        let Step {
-            ref search,
-            merit0,
-            predicted,
-            unchecked,
-            ms: line_search_ms,
-        } = try_step(&it, ws, sol, &mut dir, &mut passes)?;
+        let step = try_step(&it, ws, sol, &mut dir, &mut passes)?;
         for p in &ws.partitions {
             sol.partition_backward_ms
                 .push(if passes.partitioned { p.ms } else { 0.0 });
@@ -599,6 +592,7 @@ where
 
         // --- The iterate: the policy of the accepted step and the rollout it produced; with
         // no step, the nominal and its policy stay. The value function is this iteration's.
+        let search = &step.search;
         let alpha = search.chosen.map_or(0.0, |c| c.1);
         record_value(&mut sol.value, &ws.nominal.traj, &ws.value[..n]);
         let projection_active = search.projected || ws.nominal.projected.iter().any(|&p| p);
@@ -626,7 +620,7 @@ where
             ise_inequality: s.ise3,
             alpha,
             penalty: rho,
-            predicted_cost: predicted,
+            predicted_cost: step.predicted,
             grid_points: n,
             forward_steps,
             backward_steps: dir.stats.accepted,
@@ -640,7 +634,7 @@ where
             lq_ms: dir.lq_ms,
             backward_ms: dir.backward_ms,
             riccati_ms: dir.riccati_ms,
-            line_search_ms,
+            line_search_ms: step.ms,
             line_search_capped: search.capped,
             lq_during_rollout: ready,
         });
@@ -648,81 +642,47 @@ where
         forward_steps = s.stats.accepted;
         operating = false;
 
-        // --- Phase 3: convergence (the rule is documented on `Status`).
-        let scale = merit.abs().max(1.0);
-        let tol = settings.constraint_tolerance;
-        let feasible = s.ise1 < tol
-            && (!state_al || (s.ise2 < tol && s.junction < tol))
-            && (ineq_al.is_none() || s.ise3 < tol);
-        let predicted_gain = (merit0 - predicted).abs() / scale;
-        // A small change from a short step is no sign of convergence: the line search may
-        // just have cut the step.
-        let small_change = search.chosen.is_some_and(|(c, _)| c.is_some())
-            && (merit0 - merit).abs() / scale < settings.cost_tolerance
-            && alpha >= settings.line_search.max_step;
-        let nothing_predicted = predicted_gain < settings.cost_tolerance;
-        let no_step_explained = search.chosen.is_none() && {
-            let no_real_gain = merit0.is_finite()
-                && (merit0 - search.best_merit) / scale < settings.cost_tolerance;
-            // The LQ model over-predicts where it cannot see a kink: the projection, or the
-            // inactive pieces of the augmented Lagrangian's inequality terms.
-            let explained =
-                predicted_gain < settings.stall_tolerance || projection_active || ineq_al.is_some();
-            no_real_gain && explained
+        // --- Phase 3: convergence, and the next nominal where it is not the step's rollout.
+        let roll_again = match convergence(settings, &step, &s, merit, projection_active) {
+            Verdict::Stop(end) => {
+                status = end;
+                break;
+            }
+            Verdict::UpdateMultipliers => {
+                // Method of multipliers: the inner problem is solved but the constraints are
+                // not met: move the multipliers (and grow ρ, bounded), then roll the same
+                // policy out again so that the next merit includes the new terms (the
+                // trajectory is the same: the same law, integrated the same way).
+                multipliers.update(
+                    sys,
+                    &ws.nominal.traj,
+                    state_al.then_some(rho),
+                    ineq_al,
+                    &mut ws.g2,
+                    &mut ws.h,
+                )?;
+                if state_al {
+                    junction::update(sys, &ws.nominal.traj, multipliers, rho, &mut ws.junction)?;
+                }
+                let violation = s.ise2 + s.junction;
+                if !state_al || violation > 0.25 * last_violation {
+                    rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+                }
+                last_violation = violation;
+                adopt_start_policy(&mut start_policy, &mut sol.policy, projection);
+                true
+            }
+            Verdict::Continue => {
+                if !state_al {
+                    rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+                }
+                // The unrolled step becomes the next iteration's nominal: its rollout,
+                // accepted whatever its merit (there is nothing to compare it with but the LQ
+                // model).
+                step.unchecked && iteration + 1 < settings.max_iterations
+            }
         };
-        // The problem at the current multipliers (or penalty) is solved.
-        let inner_done = small_change || nothing_predicted || no_step_explained;
-        if search.chosen.is_none() && search.timed_out {
-            status = Status::MaxTime;
-            break;
-        }
-        if inner_done && feasible {
-            status = Status::Converged;
-            break;
-        }
-        if uses_multipliers && inner_done {
-            // Method of multipliers: the inner problem is solved but the constraints are not
-            // met: move the multipliers (and grow ρ, bounded), then roll the same policy out
-            // again so that the next merit includes the new terms (the trajectory is the same:
-            // the same law, integrated the same way).
-            multipliers.update(
-                sys,
-                &ws.nominal.traj,
-                state_al.then_some(rho),
-                ineq_al,
-                &mut ws.g2,
-                &mut ws.h,
-            )?;
-            if state_al {
-                junction::update(sys, &ws.nominal.traj, multipliers, rho, &mut ws.junction)?;
-            }
-            let violation = s.ise2 + s.junction;
-            if !state_al || violation > 0.25 * last_violation {
-                rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
-            }
-            last_violation = violation;
-            let hz = terms(base, multipliers, state_al.then_some(rho), ineq_al);
-            adopt_start_policy(&mut start_policy, &mut sol.policy, projection);
-            rollout(
-                sys,
-                &hz,
-                x0,
-                &Control::Policy(&sol.policy),
-                settings,
-                &mut ws.nominal,
-            )?;
-            continue;
-        }
-        if search.chosen.is_none() {
-            status = Status::Stalled;
-            break;
-        }
-        if !state_al {
-            rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
-        }
-        if unchecked && iteration + 1 < settings.max_iterations {
-            // The unrolled step becomes the next iteration's nominal: its rollout, accepted
-            // whatever its merit (there is nothing to compare it with but the LQ model).
+        if roll_again {
             let hz = terms(base, multipliers, state_al.then_some(rho), ineq_al);
             rollout(
                 sys,
@@ -825,6 +785,70 @@ where
         unchecked,
         ms: clock.elapsed().as_secs_f64() * 1e3,
     })
+}
+
+/// What the convergence test tells the outer loop to do.
+enum Verdict {
+    /// End the solve with this status.
+    Stop(Status),
+    /// The problem at the current multipliers is solved but its constraints are not met:
+    /// move the multipliers.
+    UpdateMultipliers,
+    /// Iterate on.
+    Continue,
+}
+
+/// Phase 3 of an iteration: the convergence test (the rule is documented on [`Status`]) after
+/// `step`, whose nominal now has the summary `s` and the merit `merit`.
+fn convergence(
+    settings: &SlqSettings,
+    step: &Step,
+    s: &RolloutSummary,
+    merit: f64,
+    projection_active: bool,
+) -> Verdict {
+    let Step {
+        ref search,
+        merit0,
+        predicted,
+        ..
+    } = *step;
+    let state_al = settings.state_constraints == StateConstraintMethod::AugmentedLagrangian;
+    let ineq_al = settings.inequality.augmented_lagrangian().is_some();
+    let alpha = search.chosen.map_or(0.0, |c| c.1);
+    let scale = merit.abs().max(1.0);
+    let tol = settings.constraint_tolerance;
+    let feasible = s.ise1 < tol
+        && (!state_al || (s.ise2 < tol && s.junction < tol))
+        && (!ineq_al || s.ise3 < tol);
+    let predicted_gain = (merit0 - predicted).abs() / scale;
+    // A small change from a short step is no sign of convergence: the line search may
+    // just have cut the step.
+    let small_change = search.chosen.is_some_and(|(c, _)| c.is_some())
+        && (merit0 - merit).abs() / scale < settings.cost_tolerance
+        && alpha >= settings.line_search.max_step;
+    let nothing_predicted = predicted_gain < settings.cost_tolerance;
+    let no_step_explained = search.chosen.is_none() && {
+        let no_real_gain =
+            merit0.is_finite() && (merit0 - search.best_merit) / scale < settings.cost_tolerance;
+        // The LQ model over-predicts where it cannot see a kink: the projection, or the
+        // inactive pieces of the augmented Lagrangian's inequality terms.
+        let explained = predicted_gain < settings.stall_tolerance || projection_active || ineq_al;
+        no_real_gain && explained
+    };
+    // The problem at the current multipliers (or penalty) is solved.
+    let inner_done = small_change || nothing_predicted || no_step_explained;
+    if search.chosen.is_none() && search.timed_out {
+        Verdict::Stop(Status::MaxTime)
+    } else if inner_done && feasible {
+        Verdict::Stop(Status::Converged)
+    } else if (state_al || ineq_al) && inner_done {
+        Verdict::UpdateMultipliers
+    } else if search.chosen.is_none() {
+        Verdict::Stop(Status::Stalled)
+    } else {
+        Verdict::Continue
+    }
 }
 
 /// Copies a warm start's policy into the solution where no step has replaced it yet.
