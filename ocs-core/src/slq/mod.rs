@@ -48,10 +48,10 @@ use lq_phase::{free_step_is_feasible, lq_step, rollout_with_lq};
 use multipliers::Multipliers;
 use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
-use riccati::{ControllerUpdate, ProjectedLq, RiccatiState};
+use riccati::RiccatiState;
 use rollout::{rollout, Control, Horizon, Lagrangian, RolloutSummary};
 use solution::{record_policy, record_value};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Instant;
 use workspace::Workspace;
 
@@ -432,6 +432,101 @@ impl Passes {
     }
 }
 
+/// `base` with the multipliers' terms, while they are not being updated.
+fn with_terms<'a, const NX: usize>(
+    base: &Horizon<'a, NX>,
+    m: &'a Multipliers,
+    state_rho: Option<f64>,
+    ineq_rho: Option<f64>,
+) -> Horizon<'a, NX> {
+    let mut h = *base;
+    if state_rho.is_some() || ineq_rho.is_some() {
+        h.lagrangian = Some(Lagrangian {
+            multipliers: m,
+            state_rho,
+            ineq_rho,
+        });
+    }
+    h
+}
+
+/// The initial nominal, and where it leaves the solution's policy.
+struct Initial<'p, const NX: usize, const NU: usize> {
+    /// The leading grid points whose LQ model was built during the rollout.
+    lq_ready: usize,
+    /// A warm start's policy, the solution's until a step is accepted. It is copied into
+    /// `sol.policy` only when something reads it there (the end of a solve without a step, a
+    /// multiplier update's rollout): in the MPC almost every call takes a step, and the copy of
+    /// a HyQ policy (~0.4 MB) is a visible share of a call.
+    policy: Option<&'p Policy<NX, NU>>,
+    /// The nominal is the operating point held still, no rollout.
+    operating: bool,
+}
+
+/// The initial nominal into `ws.nominal`: the rollout of the warm start's policy (with the LQ
+/// model built meanwhile where it can be), of `u = 0`, or the operating point held still; the
+/// policy that produced it into `policy`, except a warm start's ([`Initial::policy`]).
+#[allow(clippy::too_many_arguments)]
+fn start_nominal<'p, Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    settings: &SlqSettings,
+    horizon: &Horizon<'_, NX>,
+    x0: &SVector<f64, NX>,
+    warm_start: Start<'p, NX, NU>,
+    rho: f64,
+    ws: &mut Workspace<NX, NU>,
+    policy: &mut Policy<NX, NU>,
+) -> Result<Initial<'p, NX, NU>, SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let mut initial = Initial {
+        lq_ready: 0,
+        policy: None,
+        operating: false,
+    };
+    match warm_start {
+        Start::Policy(p) if !p.is_empty() => {
+            // (No storage yet on a solver's first solve: nothing to overlap.)
+            if settings.lq_during_rollout
+                && settings.hessian == HessianApproximation::GaussNewton
+                && rayon::current_num_threads() > 1
+                && !ws.lq.is_empty()
+            {
+                initial.lq_ready = rollout_with_lq(sys, settings, horizon, x0, p, rho, ws)?;
+            } else {
+                rollout(
+                    sys,
+                    horizon,
+                    x0,
+                    &Control::Policy(p),
+                    settings,
+                    &mut ws.nominal,
+                )?;
+            }
+            initial.policy = Some(p);
+        }
+        Start::Zero | Start::Policy(_) => {
+            rollout(sys, horizon, x0, &Control::Zero, settings, &mut ws.nominal)?;
+            let t = &ws.nominal.traj;
+            policy.clear();
+            for k in 0..t.len() {
+                policy.push(t.times[k], SVector::zeros(), SMatrix::zeros(), t.modes[k]);
+            }
+        }
+        Start::Operating(u) => {
+            rollout::operating_nominal(sys, horizon, x0, u, settings, &mut ws.nominal)?;
+            initial.operating = true;
+            let t = &ws.nominal.traj;
+            policy.clear();
+            for k in 0..t.len() {
+                policy.push(t.times[k], t.inputs[k], SMatrix::zeros(), t.modes[k]);
+            }
+        }
+    }
+    Ok(initial)
+}
+
 /// The SLQ iterations of one solve, in three named phases per iteration:
 /// [`compute_direction`] (LQ model, backward pass, controller update, with logged
 /// fallbacks), [`try_step`] (line search; a partitioned direction that finds no step is
@@ -453,7 +548,6 @@ where
 {
     let clock_solve = Instant::now();
     let projection = input_projection(settings);
-    let mut operating = false;
     let mut rho = settings.state_penalty;
     // The state-only violation at the last multiplier update: with the augmented Lagrangian ρ
     // grows only when an update did not cut it to a quarter (the usual rule of multiplier
@@ -461,76 +555,22 @@ where
     let mut last_violation = f64::INFINITY;
     let state_al = settings.state_constraints == StateConstraintMethod::AugmentedLagrangian;
     let ineq_al = settings.inequality.augmented_lagrangian();
-    // The horizon with the multipliers' terms, while they are not being updated.
-    fn terms<'a, const NX: usize>(
-        base: &Horizon<'a, NX>,
-        m: &'a Multipliers,
-        state_rho: Option<f64>,
-        ineq_rho: Option<f64>,
-    ) -> Horizon<'a, NX> {
-        let mut h = *base;
-        if state_rho.is_some() || ineq_rho.is_some() {
-            h.lagrangian = Some(Lagrangian {
-                multipliers: m,
-                state_rho,
-                ineq_rho,
-            });
-        }
-        h
-    }
     let base = horizon;
-    let horizon_start = terms(base, multipliers, state_al.then_some(rho), ineq_al);
-    let horizon = &horizon_start;
-    // The initial nominal and the policy that produced it (the solution's policy until a
-    // step is accepted); the leading points whose LQ model was built during its rollout.
-    let mut lq_ready = 0;
-    // A warm start's policy is the solution's until a step is accepted; it is copied into
-    // `sol.policy` only when something reads it there (the end of a solve without a step, a
-    // multiplier update's rollout): in the MPC almost every call takes a step, and the copy of
-    // a HyQ policy (~0.4 MB) is a visible share of a call.
-    let mut start_policy: Option<&Policy<NX, NU>> = None;
-    match warm_start {
-        Start::Policy(p) if !p.is_empty() => {
-            // (No storage yet on a solver's first solve: nothing to overlap.)
-            if settings.lq_during_rollout
-                && settings.hessian == HessianApproximation::GaussNewton
-                && rayon::current_num_threads() > 1
-                && !ws.lq.is_empty()
-            {
-                lq_ready = rollout_with_lq(sys, settings, horizon, x0, p, rho, ws)?;
-            } else {
-                rollout(
-                    sys,
-                    horizon,
-                    x0,
-                    &Control::Policy(p),
-                    settings,
-                    &mut ws.nominal,
-                )?;
-            }
-            // Copied into the solution only if no step replaces it (see `start_policy`).
-            start_policy = Some(p);
-        }
-        Start::Zero | Start::Policy(_) => {
-            rollout(sys, horizon, x0, &Control::Zero, settings, &mut ws.nominal)?;
-            let t = &ws.nominal.traj;
-            sol.policy.clear();
-            for k in 0..t.len() {
-                sol.policy
-                    .push(t.times[k], SVector::zeros(), SMatrix::zeros(), t.modes[k]);
-            }
-        }
-        Start::Operating(u) => {
-            rollout::operating_nominal(sys, horizon, x0, u, settings, &mut ws.nominal)?;
-            operating = true;
-            let t = &ws.nominal.traj;
-            sol.policy.clear();
-            for k in 0..t.len() {
-                sol.policy
-                    .push(t.times[k], t.inputs[k], SMatrix::zeros(), t.modes[k]);
-            }
-        }
-    }
+    let horizon_start = with_terms(base, multipliers, state_al.then_some(rho), ineq_al);
+    let Initial {
+        mut lq_ready,
+        policy: mut start_policy,
+        mut operating,
+    } = start_nominal(
+        sys,
+        settings,
+        &horizon_start,
+        x0,
+        warm_start,
+        rho,
+        ws,
+        &mut sol.policy,
+    )?;
     sol.policy.set_projection(projection);
     check_feasibility(sys, &ws.nominal.traj, &mut ws.feasibility)?;
 
@@ -543,24 +583,14 @@ where
     let mut forward_ms = ws.nominal.summary.seconds * 1e3;
     let mut forward_steps = ws.nominal.summary.stats.accepted;
     for iteration in 0..settings.max_iterations {
-        let horizon_now = terms(base, multipliers, state_al.then_some(rho), ineq_al);
+        let horizon_now = with_terms(base, multipliers, state_al.then_some(rho), ineq_al);
         let horizon = &horizon_now;
         if iteration > 0 && out_of_time(settings, &clock_solve) {
             status = Status::MaxTime;
             break;
         }
         let n = ws.nominal.traj.len();
-        while ws.lq_scratch.len() < rayon::current_num_threads().max(1) {
-            ws.lq_scratch.push(Mutex::new(sys.create_lq_point()));
-        }
-        while ws.lq.len() < n {
-            ws.lq.push(sys.create_lq_point());
-            ws.proj.push(ProjectedLq::default());
-            ws.proj_free.push(ProjectedLq::default());
-            ws.pinned.push(0);
-            ws.value.push(RiccatiState::default());
-            ws.update.push(ControllerUpdate::default());
-        }
+        ws.grow(sys, n);
         fastslq::locate(&mut ws.partitions, &ws.nominal.segment_starts, n);
         // A new nominal: the LQ model is to be computed.
         ws.lq_hamiltonian = None;
@@ -683,7 +713,7 @@ where
             }
         };
         if roll_again {
-            let hz = terms(base, multipliers, state_al.then_some(rho), ineq_al);
+            let hz = with_terms(base, multipliers, state_al.then_some(rho), ineq_al);
             rollout(
                 sys,
                 &hz,

@@ -8,7 +8,7 @@ use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
 // Named by the doc comments only.
 #[cfg(doc)]
-use super::{replay, Slq, SlqSettings};
+use super::{replay::replay, Slq, SlqSettings};
 
 /// Where a solve starts.
 pub enum Start<'a, const NX: usize, const NU: usize> {

@@ -8,9 +8,12 @@ use super::riccati::{ControllerUpdate, ProjectedLq, RiccatiState};
 use super::rollout::Rollout;
 use super::{LineSearchSettings, SlqSettings};
 use crate::integrate::Integrator;
-use crate::problem::{InequalityLq, LqPoint, TerminalQuadratic};
+use crate::problem::{InequalityLq, LqPoint, SwitchedSystem, TerminalQuadratic};
 use nalgebra::{DVector, SVector};
 use std::sync::Mutex;
+// Named by the doc comments only.
+#[cfg(doc)]
+use super::lq_phase::rollout_with_lq;
 
 /// Solver-owned buffers, allocated on first use and reused.
 pub(super) struct Workspace<const NX: usize, const NU: usize> {
@@ -99,6 +102,21 @@ impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
             state_capacity,
             junction: Box::default(),
             junction_lq: Vec::new(),
+        }
+    }
+
+    /// Room for the LQ data of `n` grid points, and a scratch point for each thread.
+    pub(super) fn grow<Sys: SwitchedSystem<NX, NU>>(&mut self, sys: &Sys, n: usize) {
+        while self.lq_scratch.len() < rayon::current_num_threads().max(1) {
+            self.lq_scratch.push(Mutex::new(sys.create_lq_point()));
+        }
+        while self.lq.len() < n {
+            self.lq.push(sys.create_lq_point());
+            self.proj.push(ProjectedLq::default());
+            self.proj_free.push(ProjectedLq::default());
+            self.pinned.push(0);
+            self.value.push(RiccatiState::default());
+            self.update.push(ControllerUpdate::default());
         }
     }
 }
