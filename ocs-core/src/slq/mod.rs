@@ -18,415 +18,42 @@
 //! penalty `½ρ‖g₂‖²` with ρ growing each iteration.
 
 pub(crate) mod backward;
+mod error;
 mod junction;
+mod line_search;
+mod lq_phase;
 mod multipliers;
+mod replay;
 pub mod riccati;
 pub(crate) mod rollout;
 mod settings;
+mod solution;
+mod workspace;
 
+pub use error::SolverError;
+pub use replay::{replay, Replay};
 pub use settings::{
     BackwardForm, BackwardPass, HessianApproximation, InequalityMethod, LineSearchSettings,
     PartitionSettings, SettingsError, SlqSettings, StateConstraintMethod,
 };
+pub use solution::{Fallbacks, IterationLog, Solution, Start, Status};
 
-use crate::integrate::{IntegrationStats, Integrator, IntegratorError};
-use crate::problem::{
-    CostQuadratic, InequalityLq, LqPoint, Mode, ModelError, Problem, SwitchedSystem,
-    TerminalQuadratic,
-};
-use crate::trajectory::{
-    all_finite, FinalValue, InputProjection, Policy, Trajectory, ValueFunction,
-};
+use crate::integrate::IntegrationStats;
+use crate::problem::{InequalityLq, Problem, SwitchedSystem};
+use crate::trajectory::{FinalValue, InputProjection, Policy, Trajectory, ValueFunction};
 use backward::backward_pass;
 use backward::partitioned::{self as fastslq, Partition};
-use junction::JunctionScratch;
-use multipliers::{phr, Multipliers};
-use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+use line_search::{line_search, predicted_change, Search};
+use lq_phase::{free_step_is_feasible, lq_step, rollout_with_lq};
+use multipliers::Multipliers;
+use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
-use riccati::{ControllerUpdate, ProjectedLq, ProjectionFailure, RiccatiState};
-use rollout::{relaxed_barrier, rollout, rollout_observed, Control, Horizon, Lagrangian, Rollout};
-use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use riccati::RiccatiState;
+use rollout::{rollout, Control, Horizon, Lagrangian, RolloutSummary};
+use solution::{record_policy, record_value};
+use std::sync::Arc;
 use std::time::Instant;
-use thiserror::Error;
-
-/// Bad input or numerical breakdown. Not converging is not an error (see [`Status`]).
-#[derive(Debug, Clone, PartialEq, Error)]
-pub enum SolverError {
-    /// Invalid settings.
-    #[error(transparent)]
-    Settings(#[from] SettingsError),
-    /// The horizon `[t0, tf]` is empty or not finite.
-    #[error("the horizon [{t0}, {tf}] is empty or not finite")]
-    EmptyHorizon {
-        /// Start.
-        t0: f64,
-        /// Final time.
-        tf: f64,
-    },
-    /// The initial state has a NaN or infinite entry.
-    #[error("the initial state is not finite: x0[{index}] = {value}")]
-    NonFiniteInitialState {
-        /// The first non-finite entry.
-        index: usize,
-        /// Its value.
-        value: f64,
-    },
-    /// The final value given to [`Slq::set_final_value`] has a NaN or infinite entry.
-    #[error("the final value has a non-finite entry")]
-    NonFiniteFinalValue,
-    /// The solver's thread pool could not be created.
-    #[error("the thread pool of {threads} threads could not be created: {reason}")]
-    ThreadPool {
-        /// Threads asked for (0 = all cores).
-        threads: usize,
-        /// The operating system's or rayon's reason.
-        reason: String,
-    },
-    /// The initial policy's rollout failed (diverged, non-finite state, too many steps).
-    #[error("forward pass: {0}")]
-    Forward(#[from] IntegratorError),
-    /// The backward pass failed to integrate.
-    #[error("backward pass in mode {mode:?}: {source}")]
-    Backward {
-        /// The integrator's error (its time is where the pass stopped).
-        source: IntegratorError,
-        /// The mode at that time.
-        mode: Mode,
-    },
-    /// A model function failed.
-    #[error(transparent)]
-    Model(#[from] ModelError),
-    /// The model's derivatives are not finite.
-    #[error("the LQ model is not finite at t = {t} (mode {mode:?})")]
-    NonFiniteModel {
-        /// Time.
-        t: f64,
-        /// Mode.
-        mode: Mode,
-    },
-    /// `R = ∂²L/∂u²` is not positive definite.
-    #[error("the input cost Hessian R is not positive definite at t = {t} (mode {mode:?})")]
-    InputCostNotPositiveDefinite {
-        /// Time.
-        t: f64,
-        /// Mode.
-        mode: Mode,
-    },
-    /// `DR⁻¹Dᵀ` is singular: the state-input constraints are not of full row rank in `u`.
-    #[error(
-        "the state-input constraints are not of full row rank in u at t = {t} (mode {mode:?})"
-    )]
-    SingularConstraintJacobian {
-        /// Time.
-        t: f64,
-        /// Mode.
-        mode: Mode,
-    },
-    /// The value function became NaN or infinite.
-    #[error(
-        "the value function is not finite at t = {t:e} in mode {mode:?}; the largest entry of \
-         the projected LQ model there is {largest_lq_entry:e} (a huge one means an \
-         ill-conditioned model, e.g. an Euler-angle singularity)"
-    )]
-    NonFiniteValueFunction {
-        /// Time.
-        t: f64,
-        /// The mode at `t`.
-        mode: Mode,
-        /// `max |entry|` of the projected LQ data (Ã, B, Q̃, …) at the grid point at `t`.
-        largest_lq_entry: f64,
-    },
-    /// Two inequality rows that no state and input satisfy together (opposite gradients
-    /// whose combination `h_i + c h_j` is a negative constant, e.g. a lower limit above the
-    /// upper one), or one row that is a negative constant ([`InequalityLq::contradiction`]).
-    #[error(
-        "the inequalities are infeasible at t = {t:e} in mode {mode:?}: rows {first} and \
-         {second} cannot both hold for any state and input (h_{first} + c h_{second} = {gap:e})"
-    )]
-    InfeasibleInequalities {
-        /// The first grid time of the mode where it was found.
-        t: f64,
-        /// The mode.
-        mode: Mode,
-        /// One row.
-        first: usize,
-        /// The other (equal to `first` for a negative constant row).
-        second: usize,
-        /// `h_first + c h_second < 0`, the same at every `(x, u)`.
-        gap: f64,
-    },
-}
-
-/// Where a solve starts.
-pub enum Start<'a, const NX: usize, const NU: usize> {
-    /// Roll out `u = 0`.
-    Zero,
-    /// Roll out a policy, e.g. a previous solution's (warm start).
-    Policy(&'a Policy<NX, NU>),
-    /// Linearise first around the initial state held still with the inputs `u(t, mode)` (an
-    /// operating point, e.g. a legged robot's gravity-compensating contact forces), rather
-    /// than around a rollout. For systems that an open-loop rollout would throw far away
-    /// (a quadruped tips over on two feet): the first line search already rolls out with the
-    /// feedback of the first backward pass. The first LQ model carries the dynamics bias.
-    Operating(&'a (dyn Fn(f64, Mode) -> SVector<f64, NU> + Sync)),
-}
-
-/// How a solve ended.
-///
-/// The rule, applied after every iteration:
-/// - **Converged** when the constraints meet `constraint_tolerance` (ISE of the state-input
-///   equalities) and either a full step changed the merit by less than `cost_tolerance`
-///   (relative), or the LQ model predicts less than that to gain; or when no step length
-///   improves the merit by more than `cost_tolerance` and the LQ model's larger prediction
-///   is explained by what the model does not see: the projection method had to project the
-///   inputs onto active inequalities (a constrained optimum), or the predicted gain is below
-///   `stall_tolerance` (the time grid's discretisation error).
-/// - **Stalled** when no step improves the merit although the LQ model saw the whole problem
-///   (no projection active) and predicts a gain above `stall_tolerance`: a real failure to
-///   make progress (e.g. wrong derivatives, or a nominal far outside the model's validity).
-/// - **MaxIterations** / **MaxTime** when the iteration limit or `time_limit` came first.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Status {
-    /// At a (constrained) optimum to the tolerances, see the rule above.
-    Converged,
-    /// The iteration limit was reached first. (Also the status of a solver's placeholder
-    /// solution before its first solve, which [`Slq::solution`] never returns.)
-    #[default]
-    MaxIterations,
-    /// The wall-time budget `time_limit` ended the solve; the solution is the last accepted
-    /// iterate.
-    MaxTime,
-    /// No step length decreased the merit although the LQ model, which saw the whole problem,
-    /// predicts a gain above `stall_tolerance`.
-    Stalled,
-}
-
-/// Downgrades an iteration made, so that none is silent.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Fallbacks {
-    /// The partitioned (FastSLQ) backward pass diverged or found no step and the iteration
-    /// redid it sequentially.
-    pub partitioned_to_sequential: bool,
-    /// The Hamiltonian curvature made the backward pass diverge and the iteration redid the
-    /// LQ model with Gauss-Newton's.
-    pub hamiltonian_to_gauss_newton: bool,
-    /// FastSLQ was asked for, but no previous value function covered the partition
-    /// boundaries (the first iteration of a cold solve): the pass ran sequentially.
-    pub no_previous_value: bool,
-    /// The Hamiltonian curvature was asked for, but no previous value function covered the
-    /// horizon to give the costate (the first iteration of a cold solve): Gauss-Newton's.
-    pub no_costate: bool,
-}
-
-/// One line of the iteration log.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct IterationLog {
-    /// Iteration number, from 0.
-    pub iteration: usize,
-    /// Cost of the trajectory after the iteration's step; of the nominal it was computed
-    /// around when the step was taken unrolled (`line_search_rollouts == 0` with
-    /// `alpha > 0`: `line_search.enabled = false` or `line_search.skip_below`), and likewise
-    /// for the merit and the ISE below.
-    pub cost: f64,
-    /// Merit of it (cost + penalties).
-    pub merit: f64,
-    /// ISE of the state-input equalities after the step.
-    pub ise_state_input: f64,
-    /// ISE of the state-only equalities after the step.
-    pub ise_state: f64,
-    /// ISE of the inequality violation after the step (augmented-Lagrangian inequalities
-    /// only; 0 otherwise).
-    pub ise_inequality: f64,
-    /// Step taken (0 if none).
-    pub alpha: f64,
-    /// State-only penalty ρ used.
-    pub penalty: f64,
-    /// Cost the LQ value function predicted for the full step.
-    pub predicted_cost: f64,
-    /// Grid points of the nominal trajectory the iteration linearised around.
-    pub grid_points: usize,
-    /// Accepted steps of the forward pass that produced that nominal.
-    pub forward_steps: usize,
-    /// Accepted steps of the backward pass.
-    pub backward_steps: usize,
-    /// Rollouts in the line search.
-    pub line_search_rollouts: usize,
-    /// Whether the backward pass that produced the step was partitioned (FastSLQ).
-    pub partitioned: bool,
-    /// Whether the LQ model used the Hamiltonian's curvature.
-    pub hamiltonian: bool,
-    /// What the iteration downgraded, and why.
-    pub fallbacks: Fallbacks,
-    /// Whether the projection method projected inputs of the nominal or of any line-search
-    /// candidate onto the inequalities in this iteration (the LQ model does not see it).
-    pub projection_active: bool,
-    /// FastSLQ's boundary consistency: the largest relative difference, over the partition
-    /// boundaries, between the value-function gradient a partition started from (the corrected
-    /// previous iteration's) and the one the next partition computed there in this iteration.
-    /// 0 for a sequential pass.
-    pub boundary_mismatch: f64,
-    /// Forward pass (the rollout that produced the nominal) \[ms\].
-    pub forward_ms: f64,
-    /// LQ approximation \[ms\].
-    pub lq_ms: f64,
-    /// Backward pass and controller update \[ms\].
-    pub backward_ms: f64,
-    /// Of that, the integration of the Riccati-like equations \[ms\] (the part FastSLQ runs in
-    /// parallel; with a sequential fallback, the partitioned attempt's time).
-    pub riccati_ms: f64,
-    /// Line search \[ms\].
-    pub line_search_ms: f64,
-    /// Whether the line search stopped at `line_search.max_rollouts` with step lengths left
-    /// untried (a bounded iteration cost for the MPC).
-    pub line_search_capped: bool,
-    /// Grid points whose LQ model was built while the warm start's rollout integrated
-    /// ([`SlqSettings::lq_during_rollout`]; 0 on one thread and after the first iteration).
-    pub lq_during_rollout: usize,
-}
-
-/// The result of a solve.
-#[derive(Clone, Debug, Default)]
-pub struct Solution<const NX: usize, const NU: usize> {
-    /// How it ended.
-    pub status: Status,
-    /// Cost of `trajectory`.
-    pub cost: f64,
-    /// Merit of `trajectory`.
-    pub merit: f64,
-    /// ISE of the state-input equalities along `trajectory`.
-    pub ise_state_input: f64,
-    /// ISE of the state-only equalities along `trajectory`.
-    pub ise_state: f64,
-    /// ISE of the inequality violation `∫ Σ min(0, hᵢ)²` along `trajectory`
-    /// (augmented-Lagrangian inequalities only; 0 otherwise).
-    pub ise_inequality: f64,
-    /// The optimised trajectory: the rollout of `policy` from the solve's initial state.
-    /// (After an operating-point start whose first line search found no step, the operating
-    /// nominal itself, which is no rollout. When the last step was taken unrolled,
-    /// `line_search.enabled = false` or `line_search.skip_below`, the nominal it was computed
-    /// around: the rollout of the previous policy, one step behind `policy`.)
-    pub trajectory: Trajectory<NX, NU>,
-    /// The feedback policy `u = ū(t) + K(t) (x − x̄(t))` around the last nominal that
-    /// produced `trajectory`, with the inequality projection the rollouts applied ([`Policy::evaluate`] applies it; see
-    /// [`replay`]). Empty once handed over by [`Slq::take_policy`].
-    pub policy: Policy<NX, NU>,
-    /// The value function of the last LQ approximation.
-    pub value: ValueFunction<NX>,
-    /// One line per iteration.
-    pub iterations: Vec<IterationLog>,
-    /// Start times of the backward-pass partitions (just `t0` for SLQ).
-    pub partition_starts: Vec<f64>,
-    /// Backward-pass wall time of each partition in each iteration \[ms\], row by row
-    /// (`partition_starts.len()` entries per iteration; 0 where the pass was sequential), to
-    /// see FastSLQ's load balance.
-    pub partition_backward_ms: Vec<f64>,
-}
-
-impl<const NX: usize, const NU: usize> Solution<NX, NU> {
-    /// True when the solve converged.
-    pub fn converged(&self) -> bool {
-        self.status == Status::Converged
-    }
-}
-
-/// Solver-owned buffers, allocated on first use and reused.
-struct Workspace<const NX: usize, const NU: usize> {
-    breaks: Vec<(f64, bool)>,
-    partition_starts: Vec<f64>,
-    partitions: Vec<Partition<NX, NU>>,
-    nominal: Rollout<NX, NU>,
-    candidates: Vec<Rollout<NX, NU>>,
-    candidate_failed: Vec<bool>,
-    /// LQ data of the points whose pinned inequalities the controller update reads again
-    /// (the other points' data is built in `lq_scratch`, and what is left here is stale).
-    lq: Vec<LqPoint<NX, NU>>,
-    /// One LQ point per solver thread, where the LQ phase builds the points it projects once.
-    lq_scratch: Vec<Mutex<LqPoint<NX, NU>>>,
-    /// The warm start's grid points in the order they became final, handed from its rollout
-    /// to the LQ model built meanwhile, and which have their LQ model ([`rollout_with_lq`]).
-    lq_queue: Mutex<Vec<(usize, LqAt<NX, NU>)>>,
-    lq_done: Vec<bool>,
-    /// `lq_done` holds for the current nominal (until its LQ phase has run).
-    lq_overlapped: bool,
-    proj: Vec<ProjectedLq<NX, NU>>,
-    /// Projection without the pinned inequalities, at points where some are pinned.
-    proj_free: Vec<ProjectedLq<NX, NU>>,
-    /// Number of inequality rows appended to the equalities at each point (projection method).
-    pinned: Vec<usize>,
-    value: Vec<RiccatiState<NX>>,
-    update: Vec<ControllerUpdate<NX, NU>>,
-    backward: Integrator<RiccatiState<NX>>,
-    interp: ProjectedLq<NX, NU>,
-    terminal: TerminalQuadratic<NX>,
-    inequality_capacity: usize,
-    /// Which curvature `lq`/`proj` hold for the current nominal: `Some(true)` the
-    /// Hamiltonian's, `Some(false)` Gauss-Newton's, `None` not computed yet.
-    lq_hamiltonian: Option<bool>,
-    /// The augmented-Lagrangian multipliers (kept across warm solves).
-    multipliers: Multipliers,
-    /// Constraint values for the multiplier update.
-    g2: SVector<f64, NX>,
-    h: DVector<f64>,
-    /// Linearised inequalities for the feasibility check of the initial nominal.
-    feasibility: InequalityLq,
-    state_capacity: usize,
-    /// Junction evaluations and the junction terms' expansions by time (augmented-Lagrangian
-    /// state-only equalities).
-    junction: Box<JunctionScratch<NX, NU>>,
-    junction_lq: Vec<(f64, TerminalQuadratic<NX>)>,
-}
-
-impl<const NX: usize, const NU: usize> Workspace<NX, NU> {
-    fn new(settings: &SlqSettings, inequality_capacity: usize, state_capacity: usize) -> Self {
-        let batch = settings.line_search.batch;
-        let n_alpha = alpha_count(&settings.line_search);
-        let n_cand = batch.clamp(1, n_alpha);
-        Self {
-            breaks: Vec::new(),
-            partition_starts: Vec::new(),
-            partitions: Vec::new(),
-            nominal: Rollout::new(settings, inequality_capacity),
-            candidates: (0..n_cand)
-                .map(|_| Rollout::new(settings, inequality_capacity))
-                .collect(),
-            candidate_failed: vec![false; n_cand],
-            lq: Vec::new(),
-            lq_scratch: Vec::new(),
-            lq_queue: Mutex::new(Vec::new()),
-            lq_done: Vec::new(),
-            lq_overlapped: false,
-            proj: Vec::new(),
-            proj_free: Vec::new(),
-            pinned: Vec::new(),
-            value: Vec::new(),
-            update: Vec::new(),
-            backward: Integrator::new(settings.backward.clone(), &RiccatiState::default()),
-            interp: ProjectedLq::default(),
-            terminal: TerminalQuadratic::default(),
-            inequality_capacity,
-            lq_hamiltonian: None,
-            multipliers: Multipliers::new(state_capacity, inequality_capacity),
-            g2: SVector::zeros(),
-            h: DVector::zeros(inequality_capacity),
-            feasibility: InequalityLq::new(inequality_capacity, NX, NU),
-            state_capacity,
-            junction: Box::default(),
-            junction_lq: Vec::new(),
-        }
-    }
-}
-
-fn alpha_count(ls: &LineSearchSettings) -> usize {
-    let mut n = 0;
-    let mut a = ls.max_step;
-    while a >= ls.min_step * (1.0 - 1e-12) {
-        n += 1;
-        a *= 0.5;
-    }
-    n.max(1)
-}
+use workspace::Workspace;
 
 /// The SLQ solver: settings, a thread pool and a workspace, reused across solves.
 ///
@@ -606,15 +233,7 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
         Sys: SwitchedSystem<NX, NU>,
     {
         let tf = problem.final_time();
-        if !(t0.is_finite() && tf.is_finite() && tf > t0) {
-            return Err(SolverError::EmptyHorizon { t0, tf });
-        }
-        if let Some(index) = x0.iter().position(|v| !v.is_finite()) {
-            return Err(SolverError::NonFiniteInitialState {
-                index,
-                value: x0[index],
-            });
-        }
+        check_start(t0, tf, x0)?;
         let sys = &problem.system;
         let caps = sys.capacities();
         let (cap, state_cap) = (caps.inequality, caps.state);
@@ -682,6 +301,24 @@ impl<const NX: usize, const NU: usize> Slq<NX, NU> {
     }
 }
 
+/// Refuses an empty or non-finite horizon `[t0, tf]` and a non-finite initial state.
+fn check_start<const NX: usize>(
+    t0: f64,
+    tf: f64,
+    x0: &SVector<f64, NX>,
+) -> Result<(), SolverError> {
+    if !(t0.is_finite() && tf.is_finite() && tf > t0) {
+        return Err(SolverError::EmptyHorizon { t0, tf });
+    }
+    if let Some(index) = x0.iter().position(|v| !v.is_finite()) {
+        return Err(SolverError::NonFiniteInitialState {
+            index,
+            value: x0[index],
+        });
+    }
+    Ok(())
+}
+
 /// The policy the solver applies in its rollouts' projection, as the policy records it.
 fn input_projection(settings: &SlqSettings) -> InputProjection {
     match settings.inequality {
@@ -731,10 +368,169 @@ struct Direction {
     mismatch: f64,
 }
 
+impl Direction {
+    /// Adds the counts and times of the sequential direction that replaced this partitioned
+    /// one; the Riccati time stays the partitioned attempt's ([`IterationLog::riccati_ms`]).
+    fn add_sequential(&mut self, seq: Direction) {
+        self.stats += seq.stats;
+        self.mismatch = 0.0;
+        self.backward_ms += seq.backward_ms;
+        self.lq_ms += seq.lq_ms;
+    }
+}
+
+/// What the phases of one iteration read: the problem around the current nominal.
+struct Iteration<'a, Sys, const NX: usize> {
+    sys: &'a Sys,
+    settings: &'a SlqSettings,
+    /// The horizon with this iteration's multiplier terms.
+    horizon: &'a Horizon<'a, NX>,
+    x0: &'a SVector<f64, NX>,
+    /// Grid points of the nominal.
+    n: usize,
+    /// The state-only penalty ρ.
+    rho: f64,
+    /// The nominal is the operating point held still, no rollout.
+    operating: bool,
+    /// Started with the solve, for `time_limit`.
+    clock: &'a Instant,
+}
+
+/// The backward pass and curvature of an iteration's direction, and the downgrades that led
+/// there.
+struct Passes {
+    partitioned: bool,
+    hamiltonian: bool,
+    fallbacks: Fallbacks,
+}
+
+impl Passes {
+    /// What the settings ask for, where the previous value function (of the previous
+    /// iteration, or of the previous solve of a warm start) allows it: FastSLQ integrates its
+    /// partitions at once from it, else it sweeps sequentially; the Hamiltonian curvature needs
+    /// it as the costate.
+    fn choose<const NX: usize, const NU: usize>(
+        settings: &SlqSettings,
+        horizon: &Horizon<'_, NX>,
+        partitions: &[Partition<NX, NU>],
+        value: &ValueFunction<NX>,
+        fast: bool,
+    ) -> Self {
+        let mut fallbacks = Fallbacks::default();
+        let have_value = !value.times.is_empty();
+        let partitioned = fast && have_value && fastslq::boundaries_covered(partitions, value);
+        fallbacks.no_previous_value = fast && partitions.len() > 1 && !partitioned;
+        let wants_hamiltonian = settings.hessian == HessianApproximation::Hamiltonian;
+        let hamiltonian =
+            wants_hamiltonian && have_value && value.covers(horizon.t0) && value.covers(horizon.tf);
+        fallbacks.no_costate = wants_hamiltonian && !hamiltonian;
+        Self {
+            partitioned,
+            hamiltonian,
+            fallbacks,
+        }
+    }
+}
+
+/// `base` with the multipliers' terms, while they are not being updated.
+fn with_terms<'a, const NX: usize>(
+    base: &Horizon<'a, NX>,
+    m: &'a Multipliers,
+    state_rho: Option<f64>,
+    ineq_rho: Option<f64>,
+) -> Horizon<'a, NX> {
+    let mut h = *base;
+    if state_rho.is_some() || ineq_rho.is_some() {
+        h.lagrangian = Some(Lagrangian {
+            multipliers: m,
+            state_rho,
+            ineq_rho,
+        });
+    }
+    h
+}
+
+/// The initial nominal, and where it leaves the solution's policy.
+struct Initial<'p, const NX: usize, const NU: usize> {
+    /// The leading grid points whose LQ model was built during the rollout.
+    lq_ready: usize,
+    /// A warm start's policy, the solution's until a step is accepted. It is copied into
+    /// `sol.policy` only when something reads it there (the end of a solve without a step, a
+    /// multiplier update's rollout): in the MPC almost every call takes a step, and the copy of
+    /// a HyQ policy (~0.4 MB) is a visible share of a call.
+    policy: Option<&'p Policy<NX, NU>>,
+    /// The nominal is the operating point held still, no rollout.
+    operating: bool,
+}
+
+/// The initial nominal into `ws.nominal`: the rollout of the warm start's policy (with the LQ
+/// model built meanwhile where it can be), of `u = 0`, or the operating point held still; the
+/// policy that produced it into `policy`, except a warm start's ([`Initial::policy`]).
+#[allow(clippy::too_many_arguments)]
+fn start_nominal<'p, Sys, const NX: usize, const NU: usize>(
+    sys: &Sys,
+    settings: &SlqSettings,
+    horizon: &Horizon<'_, NX>,
+    x0: &SVector<f64, NX>,
+    warm_start: Start<'p, NX, NU>,
+    rho: f64,
+    ws: &mut Workspace<NX, NU>,
+    policy: &mut Policy<NX, NU>,
+) -> Result<Initial<'p, NX, NU>, SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let mut initial = Initial {
+        lq_ready: 0,
+        policy: None,
+        operating: false,
+    };
+    match warm_start {
+        Start::Policy(p) if !p.is_empty() => {
+            // (No storage yet on a solver's first solve: nothing to overlap.)
+            if settings.lq_during_rollout
+                && settings.hessian == HessianApproximation::GaussNewton
+                && rayon::current_num_threads() > 1
+                && !ws.lq.is_empty()
+            {
+                initial.lq_ready = rollout_with_lq(sys, settings, horizon, x0, p, rho, ws)?;
+            } else {
+                rollout(
+                    sys,
+                    horizon,
+                    x0,
+                    &Control::Policy(p),
+                    settings,
+                    &mut ws.nominal,
+                )?;
+            }
+            initial.policy = Some(p);
+        }
+        Start::Zero | Start::Policy(_) => {
+            rollout(sys, horizon, x0, &Control::Zero, settings, &mut ws.nominal)?;
+            let t = &ws.nominal.traj;
+            policy.clear();
+            for k in 0..t.len() {
+                policy.push(t.times[k], SVector::zeros(), SMatrix::zeros(), t.modes[k]);
+            }
+        }
+        Start::Operating(u) => {
+            rollout::operating_nominal(sys, horizon, x0, u, settings, &mut ws.nominal)?;
+            initial.operating = true;
+            let t = &ws.nominal.traj;
+            policy.clear();
+            for k in 0..t.len() {
+                policy.push(t.times[k], t.inputs[k], SMatrix::zeros(), t.modes[k]);
+            }
+        }
+    }
+    Ok(initial)
+}
+
 /// The SLQ iterations of one solve, in three named phases per iteration:
 /// [`compute_direction`] (LQ model, backward pass, controller update, with logged
 /// fallbacks), [`try_step`] (line search; a partitioned direction that finds no step is
-/// recomputed sequentially) and the convergence test of [`Status`].
+/// recomputed sequentially) and [`convergence`] (the test of [`Status`]).
 #[allow(clippy::too_many_arguments)]
 fn iterate<Sys, const NX: usize, const NU: usize>(
     sys: &Sys,
@@ -752,7 +548,6 @@ where
 {
     let clock_solve = Instant::now();
     let projection = input_projection(settings);
-    let mut operating = false;
     let mut rho = settings.state_penalty;
     // The state-only violation at the last multiplier update: with the augmented Lagrangian ρ
     // grows only when an update did not cut it to a quarter (the usual rule of multiplier
@@ -760,77 +555,22 @@ where
     let mut last_violation = f64::INFINITY;
     let state_al = settings.state_constraints == StateConstraintMethod::AugmentedLagrangian;
     let ineq_al = settings.inequality.augmented_lagrangian();
-    let uses_multipliers = state_al || ineq_al.is_some();
-    // The horizon with the multipliers' terms, while they are not being updated.
-    fn terms<'a, const NX: usize>(
-        base: &Horizon<'a, NX>,
-        m: &'a Multipliers,
-        state_rho: Option<f64>,
-        ineq_rho: Option<f64>,
-    ) -> Horizon<'a, NX> {
-        let mut h = *base;
-        if state_rho.is_some() || ineq_rho.is_some() {
-            h.lagrangian = Some(Lagrangian {
-                multipliers: m,
-                state_rho,
-                ineq_rho,
-            });
-        }
-        h
-    }
     let base = horizon;
-    let horizon_start = terms(base, multipliers, state_al.then_some(rho), ineq_al);
-    let horizon = &horizon_start;
-    // The initial nominal and the policy that produced it (the solution's policy until a
-    // step is accepted); the leading points whose LQ model was built during its rollout.
-    let mut lq_ready = 0;
-    // A warm start's policy is the solution's until a step is accepted; it is copied into
-    // `sol.policy` only when something reads it there (the end of a solve without a step, a
-    // multiplier update's rollout): in the MPC almost every call takes a step, and the copy of
-    // a HyQ policy (~0.4 MB) is a visible share of a call.
-    let mut start_policy: Option<&Policy<NX, NU>> = None;
-    match warm_start {
-        Start::Policy(p) if !p.is_empty() => {
-            // (No storage yet on a solver's first solve: nothing to overlap.)
-            if settings.lq_during_rollout
-                && settings.hessian == HessianApproximation::GaussNewton
-                && rayon::current_num_threads() > 1
-                && !ws.lq.is_empty()
-            {
-                lq_ready = rollout_with_lq(sys, settings, horizon, x0, p, rho, ws)?;
-            } else {
-                rollout(
-                    sys,
-                    horizon,
-                    x0,
-                    &Control::Policy(p),
-                    settings,
-                    &mut ws.nominal,
-                )?;
-            }
-            // Copied into the solution only if no step replaces it (see `start_policy`).
-            start_policy = Some(p);
-        }
-        Start::Zero | Start::Policy(_) => {
-            rollout(sys, horizon, x0, &Control::Zero, settings, &mut ws.nominal)?;
-            let t = &ws.nominal.traj;
-            sol.policy.clear();
-            for k in 0..t.len() {
-                sol.policy
-                    .push(t.times[k], SVector::zeros(), SMatrix::zeros(), t.modes[k]);
-            }
-        }
-        Start::Operating(u) => {
-            rollout::operating_nominal(sys, horizon, x0, u, settings, &mut ws.nominal)?;
-            operating = true;
-            let t = &ws.nominal.traj;
-            sol.policy.clear();
-            for k in 0..t.len() {
-                sol.policy
-                    .push(t.times[k], t.inputs[k], SMatrix::zeros(), t.modes[k]);
-            }
-        }
-    }
+    let horizon_start = with_terms(base, multipliers, state_al.then_some(rho), ineq_al);
+    let Initial {
+        mut lq_ready,
+        policy: mut start_policy,
+        mut operating,
+    } = start_nominal(
+        sys,
+        settings,
+        &horizon_start,
+        x0,
+        warm_start,
+        rho,
+        ws,
+        &mut sol.policy,
+    )?;
     sol.policy.set_projection(projection);
     check_feasibility(sys, &ws.nominal.traj, &mut ws.feasibility)?;
 
@@ -843,24 +583,14 @@ where
     let mut forward_ms = ws.nominal.summary.seconds * 1e3;
     let mut forward_steps = ws.nominal.summary.stats.accepted;
     for iteration in 0..settings.max_iterations {
-        let horizon_now = terms(base, multipliers, state_al.then_some(rho), ineq_al);
+        let horizon_now = with_terms(base, multipliers, state_al.then_some(rho), ineq_al);
         let horizon = &horizon_now;
         if iteration > 0 && out_of_time(settings, &clock_solve) {
             status = Status::MaxTime;
             break;
         }
         let n = ws.nominal.traj.len();
-        while ws.lq_scratch.len() < rayon::current_num_threads().max(1) {
-            ws.lq_scratch.push(Mutex::new(sys.create_lq_point()));
-        }
-        while ws.lq.len() < n {
-            ws.lq.push(sys.create_lq_point());
-            ws.proj.push(ProjectedLq::default());
-            ws.proj_free.push(ProjectedLq::default());
-            ws.pinned.push(0);
-            ws.value.push(RiccatiState::default());
-            ws.update.push(ControllerUpdate::default());
-        }
+        ws.grow(sys, n);
         fastslq::locate(&mut ws.partitions, &ws.nominal.segment_starts, n);
         // A new nominal: the LQ model is to be computed.
         ws.lq_hamiltonian = None;
@@ -868,120 +598,31 @@ where
         // iteration's ρ and multipliers): the LQ phase skips those.
         let ready = std::mem::take(&mut lq_ready);
         ws.lq_overlapped = ready > 0;
-        let mut fallbacks = Fallbacks::default();
-        // FastSLQ integrates its partitions at once from the previous value function (of the
-        // previous iteration, or of the previous solve of a warm start); without one it sweeps
-        // sequentially. The Hamiltonian curvature needs it as the costate.
-        let have_value = !sol.value.times.is_empty();
-        let mut partitioned =
-            fast && have_value && fastslq::boundaries_covered(&ws.partitions, &sol.value);
-        fallbacks.no_previous_value = fast && ws.partitions.len() > 1 && !partitioned;
-        let wants_hamiltonian = settings.hessian == HessianApproximation::Hamiltonian;
-        let mut hamiltonian = wants_hamiltonian
-            && have_value
-            && sol.value.covers(horizon.t0)
-            && sol.value.covers(horizon.tf);
-        fallbacks.no_costate = wants_hamiltonian && !hamiltonian;
-
-        // --- Phase 1: the direction.
-        let mut dir = compute_direction(
+        let mut passes = Passes::choose(settings, horizon, &ws.partitions, &sol.value, fast);
+        let it = Iteration {
             sys,
             settings,
             horizon,
-            ws,
-            sol,
+            x0,
             n,
             rho,
             operating,
-            &mut partitioned,
-            &mut hamiltonian,
-            &mut fallbacks,
-        )?;
+            clock: &clock_solve,
+        };
 
-        // --- Phase 2: the step. An operating nominal is no rollout: any finite candidate
-        // improves on it.
-        let clock = Instant::now();
-        let merit0 = if operating {
-            f64::INFINITY
-        } else {
-            ws.nominal.summary.merit(rho, w_merit)
-        };
-        let mut predicted = ws.value[0].s0;
-        // Without the line search (real-time iteration), or where the LQ model predicts too
-        // small a change for the rollouts to resolve, the full step is taken unrolled; an
-        // operating nominal is no rollout, so its step is always searched.
-        let unchecked = !operating
-            && (!settings.line_search.enabled
-                || predicted_change(merit0, w_merit * ws.nominal.summary.ise1, predicted)
-                    < settings.line_search.skip_below);
-        let mut search = if unchecked {
-            Search::unchecked(settings.line_search.max_step)
-        } else {
-            line_search(
-                sys,
-                settings,
-                horizon,
-                x0,
-                ws,
-                n,
-                rho,
-                merit0,
-                predicted,
-                partitioned,
-                &clock_solve,
-            )?
-        };
-        if search.chosen.is_none() && partitioned {
-            // The partitioned pass's value may be too far from this iteration's: redo it
-            // sequentially (on the same LQ model) before giving up.
-            partitioned = false;
-            fallbacks.partitioned_to_sequential = true;
-            let more = compute_direction(
-                sys,
-                settings,
-                horizon,
-                ws,
-                sol,
-                n,
-                rho,
-                operating,
-                &mut partitioned,
-                &mut hamiltonian,
-                &mut fallbacks,
-            )?;
-            dir.stats += more.stats;
-            dir.mismatch = 0.0;
-            dir.backward_ms += more.backward_ms;
-            dir.lq_ms += more.lq_ms;
-            predicted = ws.value[0].s0;
-            let again = line_search(
-                sys,
-                settings,
-                horizon,
-                x0,
-                ws,
-                n,
-                rho,
-                merit0,
-                predicted,
-                false,
-                &clock_solve,
-            )?;
-            search.rollouts += again.rollouts;
-            search.chosen = again.chosen;
-            search.best_merit = search.best_merit.min(again.best_merit);
-            search.projected |= again.projected;
-            search.timed_out = again.timed_out;
-            search.capped |= again.capped;
-        }
-        let line_search_ms = clock.elapsed().as_secs_f64() * 1e3;
+        // --- Phase 1: the direction.
+        let mut dir = compute_direction(&it, ws, sol, &mut passes)?;
+
+        // --- Phase 2: the step.
+        let step = try_step(&it, ws, sol, &mut dir, &mut passes)?;
         for p in &ws.partitions {
             sol.partition_backward_ms
-                .push(if partitioned { p.ms } else { 0.0 });
+                .push(if passes.partitioned { p.ms } else { 0.0 });
         }
 
         // --- The iterate: the policy of the accepted step and the rollout it produced; with
         // no step, the nominal and its policy stay. The value function is this iteration's.
+        let search = &step.search;
         let alpha = search.chosen.map_or(0.0, |c| c.1);
         record_value(&mut sol.value, &ws.nominal.traj, &ws.value[..n]);
         let projection_active = search.projected || ws.nominal.projected.iter().any(|&p| p);
@@ -1009,21 +650,21 @@ where
             ise_inequality: s.ise3,
             alpha,
             penalty: rho,
-            predicted_cost: predicted,
+            predicted_cost: step.predicted,
             grid_points: n,
             forward_steps,
             backward_steps: dir.stats.accepted,
             line_search_rollouts: search.rollouts,
-            partitioned,
-            hamiltonian,
-            fallbacks,
+            partitioned: passes.partitioned,
+            hamiltonian: passes.hamiltonian,
+            fallbacks: passes.fallbacks,
             projection_active,
             boundary_mismatch: dir.mismatch,
             forward_ms,
             lq_ms: dir.lq_ms,
             backward_ms: dir.backward_ms,
             riccati_ms: dir.riccati_ms,
-            line_search_ms,
+            line_search_ms: step.ms,
             line_search_capped: search.capped,
             lq_during_rollout: ready,
         });
@@ -1031,82 +672,48 @@ where
         forward_steps = s.stats.accepted;
         operating = false;
 
-        // --- Phase 3: convergence (the rule is documented on `Status`).
-        let scale = merit.abs().max(1.0);
-        let tol = settings.constraint_tolerance;
-        let feasible = s.ise1 < tol
-            && (!state_al || (s.ise2 < tol && s.junction < tol))
-            && (ineq_al.is_none() || s.ise3 < tol);
-        let predicted_gain = (merit0 - predicted).abs() / scale;
-        // A small change from a short step is no sign of convergence: the line search may
-        // just have cut the step.
-        let small_change = search.chosen.is_some_and(|(c, _)| c.is_some())
-            && (merit0 - merit).abs() / scale < settings.cost_tolerance
-            && alpha >= settings.line_search.max_step;
-        let nothing_predicted = predicted_gain < settings.cost_tolerance;
-        let no_step_explained = search.chosen.is_none() && {
-            let no_real_gain = merit0.is_finite()
-                && (merit0 - search.best_merit) / scale < settings.cost_tolerance;
-            // The LQ model over-predicts where it cannot see a kink: the projection, or the
-            // inactive pieces of the augmented Lagrangian's inequality terms.
-            let explained =
-                predicted_gain < settings.stall_tolerance || projection_active || ineq_al.is_some();
-            no_real_gain && explained
+        // --- Phase 3: convergence, and the next nominal where it is not the step's rollout.
+        let roll_again = match convergence(settings, &step, &s, merit, projection_active) {
+            Verdict::Stop(end) => {
+                status = end;
+                break;
+            }
+            Verdict::UpdateMultipliers => {
+                // Method of multipliers: the inner problem is solved but the constraints are
+                // not met: move the multipliers (and grow ρ, bounded), then roll the same
+                // policy out again so that the next merit includes the new terms (the
+                // trajectory is the same: the same law, integrated the same way).
+                multipliers.update(
+                    sys,
+                    &ws.nominal.traj,
+                    state_al.then_some(rho),
+                    ineq_al,
+                    &mut ws.g2,
+                    &mut ws.h,
+                )?;
+                if state_al {
+                    junction::update(sys, &ws.nominal.traj, multipliers, rho, &mut ws.junction)?;
+                }
+                let violation = s.ise2 + s.junction;
+                if !state_al || violation > 0.25 * last_violation {
+                    rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+                }
+                last_violation = violation;
+                adopt_start_policy(&mut start_policy, &mut sol.policy, projection);
+                true
+            }
+            Verdict::Continue => {
+                if !state_al {
+                    rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
+                }
+                // The unrolled step becomes the next iteration's nominal: its rollout,
+                // accepted whatever its merit (there is nothing to compare it with but the LQ
+                // model).
+                step.unchecked && iteration + 1 < settings.max_iterations
+            }
         };
-        // The problem at the current multipliers (or penalty) is solved.
-        let inner_done = small_change || nothing_predicted || no_step_explained;
-        if search.chosen.is_none() && search.timed_out {
-            status = Status::MaxTime;
-            break;
-        }
-        if inner_done && feasible {
-            status = Status::Converged;
-            break;
-        }
-        if uses_multipliers && inner_done {
-            // Method of multipliers: the inner problem is solved but the constraints are not
-            // met: move the multipliers (and grow ρ, bounded), then roll the same policy out
-            // again so that the next merit includes the new terms (the trajectory is the same:
-            // the same law, integrated the same way).
-            multipliers.update(
-                sys,
-                &ws.nominal.traj,
-                state_al.then_some(rho),
-                ineq_al,
-                &mut ws.g2,
-                &mut ws.h,
-            )?;
-            if state_al {
-                junction::update(sys, &ws.nominal.traj, multipliers, rho, &mut ws.junction)?;
-            }
-            let violation = s.ise2 + s.junction;
-            if !state_al || violation > 0.25 * last_violation {
-                rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
-            }
-            last_violation = violation;
-            let hz = terms(base, multipliers, state_al.then_some(rho), ineq_al);
-            adopt_start_policy(&mut start_policy, &mut sol.policy, projection);
-            rollout(
-                sys,
-                &hz,
-                x0,
-                &Control::Policy(&sol.policy),
-                settings,
-                &mut ws.nominal,
-            )?;
-            continue;
-        }
-        if search.chosen.is_none() {
-            status = Status::Stalled;
-            break;
-        }
-        if !state_al {
-            rho = (rho * settings.state_penalty_growth).min(settings.state_penalty_max);
-        }
-        if unchecked && iteration + 1 < settings.max_iterations {
-            // The unrolled step becomes the next iteration's nominal: its rollout, accepted
-            // whatever its merit (there is nothing to compare it with but the LQ model).
-            let hz = terms(base, multipliers, state_al.then_some(rho), ineq_al);
+        if roll_again {
+            let hz = with_terms(base, multipliers, state_al.then_some(rho), ineq_al);
             rollout(
                 sys,
                 &hz,
@@ -1127,6 +734,151 @@ where
     sol.ise_inequality = s.ise3;
     sol.trajectory.assign(&ws.nominal.traj);
     Ok(())
+}
+
+/// What phase 2 found: the step, and what the convergence test compares it with.
+struct Step {
+    search: Search,
+    /// The nominal's merit m₀ (∞ for an operating nominal).
+    merit0: f64,
+    /// The cost the value function predicts for the full step.
+    predicted: f64,
+    /// The full step was taken unrolled ([`Search::unchecked`]).
+    unchecked: bool,
+    /// Wall time of the phase \[ms\].
+    ms: f64,
+}
+
+/// Phase 2 of an iteration: the step along `dir`, found by the line search. A partitioned
+/// direction that finds no step is recomputed sequentially into `dir` and searched again; the
+/// two searches count as one.
+fn try_step<Sys, const NX: usize, const NU: usize>(
+    it: &Iteration<'_, Sys, NX>,
+    ws: &mut Workspace<NX, NU>,
+    sol: &Solution<NX, NU>,
+    dir: &mut Direction,
+    passes: &mut Passes,
+) -> Result<Step, SolverError>
+where
+    Sys: SwitchedSystem<NX, NU>,
+{
+    let settings = it.settings;
+    let w_merit = settings.constraint_merit_weight;
+    let clock = Instant::now();
+    // An operating nominal is no rollout: any finite candidate improves on it.
+    let merit0 = if it.operating {
+        f64::INFINITY
+    } else {
+        ws.nominal.summary.merit(it.rho, w_merit)
+    };
+    let mut predicted = ws.value[0].s0;
+    // Without the line search (real-time iteration), or where the LQ model predicts too
+    // small a change for the rollouts to resolve, the full step is taken unrolled; an
+    // operating nominal is no rollout, so its step is always searched.
+    let unchecked = !it.operating
+        && (!settings.line_search.enabled
+            || predicted_change(merit0, w_merit * ws.nominal.summary.ise1, predicted)
+                < settings.line_search.skip_below);
+    let search = if unchecked {
+        Search::unchecked(settings.line_search.max_step)
+    } else {
+        let mut search = Search::empty();
+        loop {
+            search.merge(line_search(
+                it.sys,
+                settings,
+                it.horizon,
+                it.x0,
+                ws,
+                it.n,
+                it.rho,
+                merit0,
+                predicted,
+                passes.partitioned,
+                it.clock,
+            )?);
+            if search.chosen.is_some() || !passes.partitioned {
+                break search;
+            }
+            // The partitioned pass's value may be too far from this iteration's: redo it
+            // sequentially (on the same LQ model) before giving up.
+            passes.partitioned = false;
+            passes.fallbacks.partitioned_to_sequential = true;
+            dir.add_sequential(compute_direction(it, ws, sol, passes)?);
+            predicted = ws.value[0].s0;
+        }
+    };
+    Ok(Step {
+        search,
+        merit0,
+        predicted,
+        unchecked,
+        ms: clock.elapsed().as_secs_f64() * 1e3,
+    })
+}
+
+/// What the convergence test tells the outer loop to do.
+enum Verdict {
+    /// End the solve with this status.
+    Stop(Status),
+    /// The problem at the current multipliers is solved but its constraints are not met:
+    /// move the multipliers.
+    UpdateMultipliers,
+    /// Iterate on.
+    Continue,
+}
+
+/// Phase 3 of an iteration: the convergence test (the rule is documented on [`Status`]) after
+/// `step`, whose nominal now has the summary `s` and the merit `merit`.
+fn convergence(
+    settings: &SlqSettings,
+    step: &Step,
+    s: &RolloutSummary,
+    merit: f64,
+    projection_active: bool,
+) -> Verdict {
+    let Step {
+        ref search,
+        merit0,
+        predicted,
+        ..
+    } = *step;
+    let state_al = settings.state_constraints == StateConstraintMethod::AugmentedLagrangian;
+    let ineq_al = settings.inequality.augmented_lagrangian().is_some();
+    let alpha = search.chosen.map_or(0.0, |c| c.1);
+    let scale = merit.abs().max(1.0);
+    let tol = settings.constraint_tolerance;
+    let feasible = s.ise1 < tol
+        && (!state_al || (s.ise2 < tol && s.junction < tol))
+        && (!ineq_al || s.ise3 < tol);
+    let predicted_gain = (merit0 - predicted).abs() / scale;
+    // A small change from a short step is no sign of convergence: the line search may
+    // just have cut the step.
+    let small_change = search.chosen.is_some_and(|(c, _)| c.is_some())
+        && (merit0 - merit).abs() / scale < settings.cost_tolerance
+        && alpha >= settings.line_search.max_step;
+    let nothing_predicted = predicted_gain < settings.cost_tolerance;
+    let no_step_explained = search.chosen.is_none() && {
+        let no_real_gain =
+            merit0.is_finite() && (merit0 - search.best_merit) / scale < settings.cost_tolerance;
+        // The LQ model over-predicts where it cannot see a kink: the projection, or the
+        // inactive pieces of the augmented Lagrangian's inequality terms.
+        let explained = predicted_gain < settings.stall_tolerance || projection_active || ineq_al;
+        no_real_gain && explained
+    };
+    // The problem at the current multipliers (or penalty) is solved.
+    let inner_done = small_change || nothing_predicted || no_step_explained;
+    if search.chosen.is_none() && search.timed_out {
+        Verdict::Stop(Status::MaxTime)
+    } else if inner_done && feasible {
+        Verdict::Stop(Status::Converged)
+    } else if (state_al || ineq_al) && inner_done {
+        Verdict::UpdateMultipliers
+    } else if search.chosen.is_none() {
+        Verdict::Stop(Status::Stalled)
+    } else {
+        Verdict::Continue
+    }
 }
 
 /// Copies a warm start's policy into the solution where no step has replaced it yet.
@@ -1165,26 +917,27 @@ fn final_riccati_state<const NX: usize, const NU: usize>(
 /// Phase 1 of an iteration: the LQ model and its projection (parallel over the points), the
 /// backward pass (sequential or partitioned) and the controller update. The LQ model is
 /// (re)computed when the Hamiltonian flag asks for other curvature than `ws.proj` holds.
-/// Fallbacks, each logged in `fallbacks`: a partitioned pass that diverges is redone
+/// Fallbacks, each logged in `passes.fallbacks`: a partitioned pass that diverges is redone
 /// sequentially; a Hamiltonian curvature that makes the pass diverge is replaced by
 /// Gauss-Newton's.
-#[allow(clippy::too_many_arguments)]
 fn compute_direction<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
-    settings: &SlqSettings,
-    horizon: &Horizon<'_, NX>,
+    it: &Iteration<'_, Sys, NX>,
     ws: &mut Workspace<NX, NU>,
     sol: &Solution<NX, NU>,
-    n: usize,
-    rho: f64,
-    operating: bool,
-    partitioned: &mut bool,
-    hamiltonian: &mut bool,
-    fallbacks: &mut Fallbacks,
+    passes: &mut Passes,
 ) -> Result<Direction, SolverError>
 where
     Sys: SwitchedSystem<NX, NU>,
 {
+    let Iteration {
+        sys,
+        settings,
+        horizon,
+        n,
+        rho,
+        operating,
+        ..
+    } = *it;
     let mut lq_ms = 0.0;
     let mut backward_ms = 0.0;
     let mut riccati_ms = 0.0;
@@ -1207,9 +960,9 @@ where
         None => ws.junction_lq.clear(),
     }
     loop {
-        if lq_for != Some(*hamiltonian) {
+        if lq_for != Some(passes.hamiltonian) {
             let clock = Instant::now();
-            let costate = hamiltonian.then_some(&sol.value);
+            let costate = passes.hamiltonian.then_some(&sol.value);
             lq_step(
                 sys,
                 settings,
@@ -1228,12 +981,21 @@ where
             )?;
             lq_ms += clock.elapsed().as_secs_f64() * 1e3;
             ws.lq_overlapped = false;
-            lq_for = Some(*hamiltonian);
+            lq_for = Some(passes.hamiltonian);
             ws.lq_hamiltonian = lq_for;
         }
         let clock = Instant::now();
         let end = final_riccati_state(horizon.final_value, &ws.nominal.traj);
-        match backward_pass(sys, settings, ws, &sol.value, &end, n, *partitioned, rho) {
+        match backward_pass(
+            sys,
+            settings,
+            ws,
+            &sol.value,
+            &end,
+            n,
+            passes.partitioned,
+            rho,
+        ) {
             Ok((s, mismatch)) => {
                 let ms = clock.elapsed().as_secs_f64() * 1e3;
                 riccati_ms += ms;
@@ -1250,110 +1012,22 @@ where
                 });
             }
             Err(SolverError::NonFiniteValueFunction { .. } | SolverError::Backward { .. })
-                if *partitioned || *hamiltonian =>
+                if passes.partitioned || passes.hamiltonian =>
             {
                 let ms = clock.elapsed().as_secs_f64() * 1e3;
                 riccati_ms += ms;
                 backward_ms += ms;
-                if *partitioned {
-                    *partitioned = false;
-                    fallbacks.partitioned_to_sequential = true;
+                if passes.partitioned {
+                    passes.partitioned = false;
+                    passes.fallbacks.partitioned_to_sequential = true;
                 } else {
-                    *hamiltonian = false;
-                    fallbacks.hamiltonian_to_gauss_newton = true;
+                    passes.hamiltonian = false;
+                    passes.fallbacks.hamiltonian_to_gauss_newton = true;
                 }
             }
             Err(e) => return Err(e),
         }
     }
-}
-
-/// A policy's rollout: what [`replay`] returns.
-#[derive(Clone, Debug, Default)]
-pub struct Replay<const NX: usize, const NU: usize> {
-    /// The trajectory on the integrator's accepted steps (with the switching times).
-    pub trajectory: Trajectory<NX, NU>,
-    /// Cost: running cost integral, terminal costs and the solver's final value if given.
-    pub cost: f64,
-    /// Integral of the relaxed barrier (0 with the projection method).
-    pub barrier: f64,
-    /// ISE of the state-input equalities.
-    pub ise_state_input: f64,
-    /// ISE of the state-only equalities.
-    pub ise_state: f64,
-}
-
-/// Rolls `policy` out on `problem` from `(t0, x0)` to the final time with the forward
-/// integrator of `settings` (and its relaxed barrier's integral, if that is the method),
-/// applying the policy's own projection
-/// ([`Policy::evaluate`]), exactly as the solver's rollouts do; `final_value` as set on the
-/// solver. Replaying a solution's policy with the solve's settings reproduces its trajectory
-/// to the integrator's tolerance and its cost. Allocates its buffers (a convenience, not a
-/// hot path).
-pub fn replay<Sys, const NX: usize, const NU: usize>(
-    problem: &Problem<Sys>,
-    settings: &SlqSettings,
-    final_value: Option<&FinalValue<NX>>,
-    t0: f64,
-    x0: &SVector<f64, NX>,
-    policy: &Policy<NX, NU>,
-) -> Result<Replay<NX, NU>, SolverError>
-where
-    Sys: SwitchedSystem<NX, NU>,
-{
-    settings.validate()?;
-    let tf = problem.final_time();
-    if !(t0.is_finite() && tf.is_finite() && tf > t0) {
-        return Err(SolverError::EmptyHorizon { t0, tf });
-    }
-    if let Some(index) = x0.iter().position(|v| !v.is_finite()) {
-        return Err(SolverError::NonFiniteInitialState {
-            index,
-            value: x0[index],
-        });
-    }
-    let sys = &problem.system;
-    let mut breaks = Vec::new();
-    let mut starts = Vec::new();
-    // The solve's breaks, FastSLQ's partition boundaries included: its rollouts restart
-    // there, so the replay takes the same integrator steps and is the solve's rollout, not
-    // one within the integrator's tolerance of it.
-    fastslq::plan(
-        &settings.partitions,
-        settings.backward_pass == BackwardPass::Partitioned,
-        problem.schedule(),
-        t0,
-        tf,
-        &mut breaks,
-        &mut starts,
-    );
-    let horizon = Horizon {
-        schedule: problem.schedule(),
-        t0,
-        tf,
-        breaks: &breaks,
-        final_value,
-        lagrangian: None,
-    };
-    let mut ro = Rollout::new(settings, sys.capacities().inequality);
-    // The policy's own projection, whatever the settings' method says.
-    ro.projection_passes = Some(match policy.projection() {
-        InputProjection::Inequalities { max_passes } => max_passes,
-        InputProjection::None => 0,
-    });
-    let control = if policy.is_empty() {
-        Control::Zero
-    } else {
-        Control::Policy(policy)
-    };
-    rollout(sys, &horizon, x0, &control, settings, &mut ro)?;
-    Ok(Replay {
-        trajectory: ro.traj,
-        cost: ro.summary.cost,
-        barrier: ro.summary.barrier,
-        ise_state_input: ro.summary.ise1,
-        ise_state: ro.summary.ise2,
-    })
 }
 
 /// Lines 31–32 of Algorithm 1 at every point, in parallel.
@@ -1376,816 +1050,4 @@ fn controller_update<const NX: usize, const NU: usize>(ws: &mut Workspace<NX, NU
             }
             up.set_feedforward(&traj.inputs[k]);
         });
-}
-
-/// What a line search found.
-struct Search {
-    /// The chosen candidate buffer (`None`: the step taken unrolled) and its step α.
-    chosen: Option<(Option<usize>, f64)>,
-    /// Rollouts made.
-    rollouts: usize,
-    /// The lowest finite merit among the candidates (∞ if none).
-    best_merit: f64,
-    /// Whether any candidate's inputs were projected onto the inequalities.
-    projected: bool,
-    /// Whether the time limit cut the search short.
-    timed_out: bool,
-    /// Whether `line_search.max_rollouts` cut it short.
-    capped: bool,
-}
-
-impl Search {
-    /// The step α taken without a line search (`line_search.enabled = false`, or a predicted
-    /// change below `line_search.skip_below`).
-    fn unchecked(alpha: f64) -> Self {
-        Self {
-            chosen: Some((None, alpha)),
-            rollouts: 0,
-            best_merit: f64::INFINITY,
-            projected: false,
-            timed_out: false,
-            capped: false,
-        }
-    }
-}
-
-/// Rolls out step candidates α = α_max, α_max/2, … in parallel batches and picks the one of
-/// the first batch with an acceptable candidate that has the lowest merit. Acceptable: the
-/// Armijo condition on the merit and, with `check_prediction` (FastSLQ), a merit within the
-/// relative tolerance of the one the value function predicts for the step,
-/// `V̂(α) = m₀ − (m₀ − V̂)(2α − α²)` (the LQ model's cost along the step).
-#[allow(clippy::too_many_arguments)]
-fn line_search<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
-    settings: &SlqSettings,
-    horizon: &Horizon<'_, NX>,
-    x0: &SVector<f64, NX>,
-    ws: &mut Workspace<NX, NU>,
-    n: usize,
-    rho: f64,
-    merit0: f64,
-    predicted: f64,
-    check_prediction: bool,
-    clock_solve: &Instant,
-) -> Result<Search, SolverError>
-where
-    Sys: SwitchedSystem<NX, NU>,
-{
-    let w_merit = settings.constraint_merit_weight;
-    let descent = (merit0 - predicted).max(0.0);
-    let ls = &settings.line_search;
-    let n_alpha = alpha_count(ls);
-    let batch = ws.candidates.len();
-    let mut out = Search {
-        chosen: None,
-        rollouts: 0,
-        best_merit: f64::INFINITY,
-        projected: false,
-        timed_out: false,
-        capped: false,
-    };
-    let mut first = 0;
-    while first < n_alpha && out.chosen.is_none() {
-        if first > 0 && out_of_time(settings, clock_solve) {
-            out.timed_out = true;
-            break;
-        }
-        let left = ls
-            .max_rollouts
-            .map_or(usize::MAX, |m| m.saturating_sub(out.rollouts));
-        if left == 0 {
-            out.capped = true;
-            break;
-        }
-        let count = batch.min(n_alpha - first).min(left);
-        // The nominal's merit (also after an operating-point start, whose m₀ is ∞) sets the
-        // scale of the divergence bound.
-        let reference = ws.nominal.summary.merit(rho, w_merit);
-        let update = &ws.update[..n];
-        let times = &ws.nominal.traj.times[..n];
-        let states = &ws.nominal.traj.states[..n];
-        ws.candidates[..count]
-            .par_iter_mut()
-            .zip(ws.candidate_failed[..count].par_iter_mut())
-            .enumerate()
-            .try_for_each(|(c, (ro, failed))| {
-                let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
-                let control = Control::Step {
-                    times,
-                    states,
-                    update,
-                    alpha,
-                };
-                // Far above the nominal's merit (the running merit is a lower bound of the
-                // final one when the cost is ≥ 0): a diverging candidate stops early instead
-                // of running to the step limit.
-                ro.merit_bound = if reference.is_finite() {
-                    reference + DIVERGENCE_FACTOR * (reference.abs() + 1.0)
-                } else {
-                    f64::INFINITY
-                };
-                let result = rollout(sys, horizon, x0, &control, settings, ro);
-                ro.merit_bound = f64::INFINITY;
-                match result {
-                    Ok(()) => {
-                        *failed = false;
-                        Ok(())
-                    }
-                    // A diverging candidate is a rejected step, not an error.
-                    Err(SolverError::Forward(_)) => {
-                        *failed = true;
-                        Ok(())
-                    }
-                    Err(e) => Err(e),
-                }
-            })?;
-        out.rollouts += count;
-        let mut best = f64::INFINITY;
-        for c in 0..count {
-            if ws.candidate_failed[c] {
-                continue;
-            }
-            let alpha = ls.max_step * 0.5f64.powi((first + c) as i32);
-            let m = ws.candidates[c].summary.merit(rho, w_merit);
-            if !m.is_finite() {
-                continue;
-            }
-            out.best_merit = out.best_merit.min(m);
-            out.projected |= ws.candidates[c].projected.iter().any(|&p| p);
-            let armijo = accepts(ls, merit0, m, alpha, descent);
-            // FastSLQ's check compares what the value function models: the merit without its
-            // `w ISE(g₁)` term (`s₀` predicts the cost of a step that meets the linearised
-            // constraints; the ISE left by the rollout's interpolation is not in it).
-            let modeled0 = merit0 - w_merit * ws.nominal.summary.ise1;
-            let modeled = m - w_merit * ws.candidates[c].summary.ise1;
-            let expected = modeled0 - (modeled0 - predicted) * (2.0 * alpha - alpha * alpha);
-            let close = !check_prediction
-                || (modeled - expected).abs()
-                    <= settings.partitions.prediction_tolerance * expected.abs().max(1e-12);
-            if armijo && close && m < best {
-                best = m;
-                out.chosen = Some((Some(c), alpha));
-            }
-        }
-        first += count;
-    }
-    Ok(out)
-}
-
-/// The relative change `|m̂₀ − V̂| / max(|m̂₀|, 1)` the value function predicts for the full
-/// step, of the modelled merit `m̂₀ = m₀ − w ISE(g₁)` (`s₀` has no ISE term; `ise_term` is
-/// `w ISE(g₁)` of the nominal).
-fn predicted_change(merit0: f64, ise_term: f64, predicted: f64) -> f64 {
-    let modeled0 = merit0 - ise_term;
-    (modeled0 - predicted).abs() / modeled0.abs().max(1.0)
-}
-
-/// The line search's acceptance test of a step `alpha` whose rollout has the merit `m`:
-/// `m ≤ m₀ − c α d + ε |m₀|` with the predicted descent `d = max(0, m₀ − V̂)`, Armijo's
-/// constant `c` and the relative slack `ε` ([`LineSearchSettings`]). An infinite `m₀` (an
-/// operating-point start, no rollout) accepts any finite `m`.
-fn accepts(ls: &LineSearchSettings, merit0: f64, m: f64, alpha: f64, descent: f64) -> bool {
-    merit0 == f64::INFINITY
-        || m <= merit0 - ls.armijo * alpha * descent + ls.merit_slack * merit0.abs()
-}
-
-/// How far above `|m₀| + 1` a line-search candidate's running merit may rise before the
-/// candidate counts as diverged.
-const DIVERGENCE_FACTOR: f64 = 1e3;
-
-/// Tolerance on `h` below which a projected inequality counts as active.
-const ACTIVE_TOLERANCE: f64 = 1e-6;
-
-/// Appends the active linearised inequalities of a projected point to its state-input
-/// equalities (so the backward pass models the projection); returns how many.
-fn pin_active_inequalities<const NX: usize, const NU: usize>(lq: &mut LqPoint<NX, NU>) -> usize {
-    let LqPoint {
-        state_input_eq: eq,
-        ineq,
-        ..
-    } = lq;
-    let mut added = 0;
-    for i in 0..ineq.count {
-        if eq.count >= NU {
-            break;
-        }
-        if ineq.value[i] <= ACTIVE_TOLERANCE {
-            let row = eq.count;
-            for j in 0..NX {
-                eq.c[(row, j)] = ineq.dx[(i, j)];
-            }
-            for j in 0..NU {
-                eq.d[(row, j)] = ineq.du[(i, j)];
-            }
-            eq.e[row] = ineq.value[i];
-            eq.count += 1;
-            added += 1;
-        }
-    }
-    added
-}
-
-/// Whether the full feedforward step `l + lₑ` of `up` satisfies the last `pinned` rows of the
-/// linearised equalities as inequalities, `e + D δu ≥ 0`.
-fn free_step_is_feasible<const NX: usize, const NU: usize>(
-    lq: &LqPoint<NX, NU>,
-    pinned: usize,
-    up: &ControllerUpdate<NX, NU>,
-) -> bool {
-    let eq = &lq.state_input_eq;
-    let du = up.l + up.le;
-    (eq.count - pinned..eq.count).all(|i| eq.e[i] + (eq.d.row(i) * du)[0] >= -ACTIVE_TOLERANCE)
-}
-
-/// The LQ model and its projection at every grid point, in parallel.
-#[allow(clippy::too_many_arguments)]
-fn lq_step<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
-    settings: &SlqSettings,
-    traj: &Trajectory<NX, NU>,
-    projected: &[bool],
-    costate: Option<&ValueFunction<NX>>,
-    operating: bool,
-    rho: f64,
-    lagrangian: Option<Lagrangian<'_>>,
-    skip: &[bool],
-    lq: &mut [LqPoint<NX, NU>],
-    lq_scratch: &[Mutex<LqPoint<NX, NU>>],
-    proj: &mut [ProjectedLq<NX, NU>],
-    proj_free: &mut [ProjectedLq<NX, NU>],
-    pinned: &mut [usize],
-) -> Result<(), SolverError>
-where
-    Sys: SwitchedSystem<NX, NU>,
-{
-    let how = LqHow::new(settings, costate, operating, rho, lagrangian);
-    lq.par_iter_mut()
-        .zip(proj.par_iter_mut())
-        .zip(proj_free.par_iter_mut().zip(pinned.par_iter_mut()))
-        .enumerate()
-        .try_for_each(|(k, ((lq_k, pj), (pj_free, pinned)))| {
-            if skip.get(k).copied().unwrap_or(false) {
-                // Built during the warm start's rollout.
-                return Ok(());
-            }
-            let at = LqAt {
-                t: traj.times[k],
-                mode: traj.modes[k],
-                x: traj.states[k],
-                u: traj.inputs[k],
-                projected: k < projected.len() && projected[k],
-                mode_end: traj.mode_ends[k],
-            };
-            lq_point(sys, &how, &at, lq_k, lq_scratch, pj, pj_free, pinned)
-        })
-}
-
-/// What every point of one LQ phase shares.
-struct LqHow<'a, const NX: usize> {
-    barrier: Option<(f64, f64)>,
-    lagrangian: Option<Lagrangian<'a>>,
-    costate: Option<&'a ValueFunction<NX>>,
-    operating: bool,
-    rho: f64,
-    /// The discrete backward pass and its controller update work with `W = ZZᵀ`.
-    low_rank: bool,
-}
-
-impl<'a, const NX: usize> LqHow<'a, NX> {
-    fn new(
-        settings: &SlqSettings,
-        costate: Option<&'a ValueFunction<NX>>,
-        operating: bool,
-        rho: f64,
-        lagrangian: Option<Lagrangian<'a>>,
-    ) -> Self {
-        LqHow {
-            barrier: settings.inequality.barrier(),
-            lagrangian,
-            costate,
-            operating,
-            rho,
-            low_rank: settings.backward_form == BackwardForm::Discrete,
-        }
-    }
-}
-
-/// A grid point of the nominal, by value (the pipelined LQ phase reads it while the rollout
-/// goes on writing the trajectory).
-#[derive(Clone, Copy, Debug)]
-struct LqAt<const NX: usize, const NU: usize> {
-    t: f64,
-    mode: Mode,
-    x: SVector<f64, NX>,
-    u: SVector<f64, NU>,
-    /// The rollout projected this point's input onto the inequalities.
-    projected: bool,
-    /// A mode ends at this point.
-    mode_end: bool,
-}
-
-/// The LQ model of one grid point and its projection (the body of [`lq_step`]).
-#[allow(clippy::too_many_arguments)]
-fn lq_point<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
-    how: &LqHow<'_, NX>,
-    at: &LqAt<NX, NU>,
-    lq_k: &mut LqPoint<NX, NU>,
-    lq_scratch: &[Mutex<LqPoint<NX, NU>>],
-    pj: &mut ProjectedLq<NX, NU>,
-    pj_free: &mut ProjectedLq<NX, NU>,
-    pinned: &mut usize,
-) -> Result<(), SolverError>
-where
-    Sys: SwitchedSystem<NX, NU>,
-{
-    let LqAt {
-        t,
-        mode,
-        ref x,
-        ref u,
-        projected: projected_here,
-        mode_end,
-    } = *at;
-    let rho = how.rho;
-    // The LQ data of a point is read once, by the projection below, except where
-    // inequalities may be pinned (the controller update reads them again): build it in this
-    // thread's scratch point, which stays in cache, instead of the point's own ~50 kB (HyQ)
-    // that the model would first zero in memory. A scratch point already taken (a model
-    // that runs rayon inside `lq_model`) falls back to the point's own storage; the results
-    // are the same.
-    let slot = rayon::current_thread_index().unwrap_or(0) % lq_scratch.len();
-    let mut scratch = (!projected_here)
-        .then(|| lq_scratch[slot].try_lock().ok())
-        .flatten();
-    let lq = match scratch.as_deref_mut() {
-        Some(s) => s,
-        None => lq_k,
-    };
-    sys.lq_model(mode, t, x, u, lq)?;
-    if let Some((mu, delta)) = how.barrier {
-        add_barrier(lq, mu, delta);
-    }
-    if let Some(al) = &how.lagrangian {
-        add_lagrangian_terms(lq, al, mode_end);
-    }
-    if let Some(v) = how.costate {
-        add_costate_curvature(sys, lq, &v.gradient_at(t, x), x, u);
-    }
-    if !lq_is_finite(lq) {
-        return Err(SolverError::NonFiniteModel { t, mode });
-    }
-    let failure = |f| match f {
-        ProjectionFailure::InputCost => SolverError::InputCostNotPositiveDefinite { t, mode },
-        ProjectionFailure::Constraints => SolverError::SingularConstraintJacobian { t, mode },
-    };
-    *pinned = 0;
-    if projected_here {
-        pj_free.project(lq, rho).map_err(failure)?;
-        *pinned = pin_active_inequalities(lq);
-        if *pinned == 0 || pj.project(lq, rho).is_err() {
-            // Dependent on the equalities already there: do not pin.
-            lq.state_input_eq.count -= *pinned;
-            *pinned = 0;
-            pj.clone_from(pj_free);
-        }
-    } else {
-        pj.project(lq, rho).map_err(failure)?;
-    }
-    if how.low_rank {
-        pj.factor_w();
-        if *pinned > 0 {
-            pj_free.factor_w();
-        }
-    }
-    if how.operating {
-        // The operating nominal stands still: dx̄/dt = 0, so the bias is f itself.
-        pj.bias = lq.flow.value;
-        pj_free.bias = lq.flow.value;
-    }
-    Ok(())
-}
-
-/// The warm start's rollout, with the LQ model of its grid points built meanwhile on another
-/// thread of the pool (the rollout itself is sequential and leaves the other threads idle).
-/// Marks in `ws.lq_done` the points whose LQ model, projection and pinned rows are built,
-/// exactly as [`lq_step`] builds them (the same function per point, so the same numbers),
-/// and returns how many; the LQ phase does the others. Points beyond the workspace's storage
-/// (a grid longer than any before) and every point after a failed one are left to the LQ
-/// phase, which then reports the failure itself.
-///
-/// `rayon::join` of the rollout and one consumer, which takes the points in the order they
-/// become final ([`rollout_observed`]) from a queue with its storage in the workspace: no
-/// allocation. The consumer stops as soon as the rollout ends, so that the remaining points
-/// are shared by all threads.
-#[allow(clippy::too_many_arguments)]
-fn rollout_with_lq<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
-    settings: &SlqSettings,
-    horizon: &Horizon<'_, NX>,
-    x0: &SVector<f64, NX>,
-    policy: &Policy<NX, NU>,
-    rho: f64,
-    ws: &mut Workspace<NX, NU>,
-) -> Result<usize, SolverError>
-where
-    Sys: SwitchedSystem<NX, NU>,
-{
-    let how = LqHow::new(settings, None, false, rho, horizon.lagrangian);
-    let Workspace {
-        nominal,
-        lq,
-        lq_scratch,
-        lq_queue,
-        lq_done,
-        proj,
-        proj_free,
-        pinned,
-        ..
-    } = ws;
-    while lq_scratch.len() < rayon::current_num_threads() {
-        lq_scratch.push(Mutex::new(sys.create_lq_point()));
-    }
-    let cap = lq.len();
-    lq_done.clear();
-    lq_done.resize(cap, false);
-    let storage = lq_queue.get_mut().unwrap_or_else(|e| e.into_inner());
-    storage.clear();
-    storage.reserve(cap);
-    let (lq_scratch, lq_queue) = (&lq_scratch[..], &*lq_queue);
-    let queue = || lq_queue.lock().unwrap_or_else(|e| e.into_inner());
-    let finished = AtomicBool::new(false);
-    /// Marks the rollout finished however it ends (a panic included: the consumer would
-    /// otherwise wait for ever).
-    struct Finish<'a>(&'a AtomicBool);
-    impl Drop for Finish<'_> {
-        fn drop(&mut self) {
-            self.0.store(true, Ordering::Release);
-        }
-    }
-    let (rolled, done) = rayon::join(
-        || {
-            let _finish = Finish(&finished);
-            rollout_observed(
-                sys,
-                horizon,
-                x0,
-                &Control::Policy(policy),
-                settings,
-                nominal,
-                |traj, projected, k| {
-                    if k < cap {
-                        let at = LqAt {
-                            t: traj.times[k],
-                            mode: traj.modes[k],
-                            x: traj.states[k],
-                            u: traj.inputs[k],
-                            projected: projected[k],
-                            mode_end: traj.mode_ends[k],
-                        };
-                        // Within the capacity reserved above: no allocation.
-                        queue().push((k, at));
-                    }
-                },
-            )
-        },
-        || {
-            let mut taken = 0;
-            while !finished.load(Ordering::Acquire) {
-                let Some((k, at)) = queue().get(taken).copied() else {
-                    std::thread::yield_now();
-                    continue;
-                };
-                taken += 1;
-                let ok = lq_point(
-                    sys,
-                    &how,
-                    &at,
-                    &mut lq[k],
-                    lq_scratch,
-                    &mut proj[k],
-                    &mut proj_free[k],
-                    &mut pinned[k],
-                );
-                if ok.is_err() {
-                    break;
-                }
-                lq_done[k] = true;
-            }
-            lq_done.iter().filter(|&&d| d).count()
-        },
-    );
-    rolled?;
-    Ok(done)
-}
-
-/// Adds `∇²(λᵀf)` to the cost's Hessian where the model provides it and `R` stays positive
-/// definite (else the point keeps Gauss-Newton's curvature).
-fn add_costate_curvature<Sys, const NX: usize, const NU: usize>(
-    sys: &Sys,
-    lq: &mut LqPoint<NX, NU>,
-    costate: &SVector<f64, NX>,
-    x: &SVector<f64, NX>,
-    u: &SVector<f64, NU>,
-) where
-    Sys: SwitchedSystem<NX, NU>,
-{
-    let mut h = CostQuadratic::<NX, NU>::default();
-    if !sys.flow_costate_quadratic(lq.mode, lq.t, x, u, costate, &mut h) {
-        return;
-    }
-    let r = lq.cost.duu + h.duu;
-    if r.cholesky().is_some() {
-        lq.cost.dxx += h.dxx;
-        lq.cost.duu = r;
-        lq.cost.dxu += h.dxu;
-    }
-}
-
-fn lq_is_finite<const NX: usize, const NU: usize>(lq: &LqPoint<NX, NU>) -> bool {
-    let fin = all_finite;
-    let ineq = &lq.ineq;
-    let n = ineq.count;
-    // The first `n` rows of each column-major Jacobian column.
-    let rows_finite = |m: &DMatrix<f64>| {
-        let s = m.as_slice();
-        (0..m.ncols()).all(|j| fin(&s[j * m.nrows()..j * m.nrows() + n]))
-    };
-    let ineq_finite =
-        fin(&ineq.value.as_slice()[..n]) && rows_finite(&ineq.dx) && rows_finite(&ineq.du);
-    lq.cost.value.is_finite()
-        && fin(lq.flow.a.as_slice())
-        && fin(lq.flow.b.as_slice())
-        && fin(lq.cost.dx.as_slice())
-        && fin(lq.cost.du.as_slice())
-        && fin(lq.cost.dxx.as_slice())
-        && fin(lq.cost.duu.as_slice())
-        && fin(lq.cost.dxu.as_slice())
-        && fin(lq.state_input_eq.c.as_slice())
-        && fin(lq.state_input_eq.d.as_slice())
-        && fin(lq.state_input_eq.e.as_slice())
-        && fin(lq.state_eq.f.as_slice())
-        && fin(lq.state_eq.h.as_slice())
-        && ineq_finite
-}
-
-/// Adds the augmented-Lagrangian terms at one point: for the state-only equalities the
-/// multiplier shifts the penalty's target, `ρFᵀ(h + ν/ρ) = ρFᵀh + Fᵀν` (so the projection's
-/// `ρ` terms carry it); for each inequality row the Gauss-Newton expansion of
-/// `ψ(h, λ)`: gradient `−max(0, λ − ρh) ∇h`, curvature `ρ ∇h ∇hᵀ` where `λ − ρh > 0`.
-fn add_lagrangian_terms<const NX: usize, const NU: usize>(
-    lq: &mut LqPoint<NX, NU>,
-    al: &Lagrangian<'_>,
-    left: bool,
-) {
-    let t = lq.t;
-    if let Some(rho) = al.state_rho {
-        let eq = &mut lq.state_eq;
-        for r in 0..eq.count {
-            eq.h[r] += al.multipliers.state_row_at(t, left, r) / rho;
-        }
-    }
-    if let Some(rho) = al.ineq_rho {
-        let LqPoint { cost, ineq, .. } = lq;
-        for i in 0..ineq.count {
-            let lambda = al.multipliers.ineq_row_at(t, left, i);
-            let (psi, dpsi) = phr(ineq.value[i], lambda, rho);
-            cost.value += psi;
-            if dpsi == 0.0 {
-                continue;
-            }
-            let hx = SVector::<f64, NX>::from_fn(|j, _| ineq.dx[(i, j)]);
-            let hu = SVector::<f64, NU>::from_fn(|j, _| ineq.du[(i, j)]);
-            cost.dx += hx * dpsi;
-            cost.du += hu * dpsi;
-            cost.dxx += hx * hx.transpose() * rho;
-            cost.duu += hu * hu.transpose() * rho;
-            cost.dxu += hx * hu.transpose() * rho;
-        }
-    }
-}
-
-/// Adds the relaxed barrier's second-order expansion (Gauss-Newton in `h`) to the cost.
-fn add_barrier<const NX: usize, const NU: usize>(lq: &mut LqPoint<NX, NU>, mu: f64, delta: f64) {
-    let LqPoint { cost, ineq, .. } = lq;
-    for i in 0..ineq.count {
-        let (b, db, ddb) = relaxed_barrier(ineq.value[i], delta);
-        let hx = SVector::<f64, NX>::from_fn(|j, _| ineq.dx[(i, j)]);
-        let hu = SVector::<f64, NU>::from_fn(|j, _| ineq.du[(i, j)]);
-        cost.value += mu * b;
-        cost.dx += hx * (mu * db);
-        cost.du += hu * (mu * db);
-        cost.dxx += hx * hx.transpose() * (mu * ddb);
-        cost.duu += hu * hu.transpose() * (mu * ddb);
-        cost.dxu += hx * hu.transpose() * (mu * ddb);
-    }
-}
-
-/// The step's policy on the nominal grid: `u = ū + αl + lₑ + L (x − x̄)` (exactly the law
-/// the step's rollout followed, see `Control::Step`).
-fn record_policy<const NX: usize, const NU: usize>(
-    policy: &mut Policy<NX, NU>,
-    traj: &Trajectory<NX, NU>,
-    update: &[ControllerUpdate<NX, NU>],
-    alpha: f64,
-    projection: InputProjection,
-) {
-    policy.clear();
-    for (k, up) in update.iter().enumerate() {
-        policy.push_around(
-            traj.times[k],
-            up.ff + up.l * alpha,
-            traj.states[k],
-            up.gain,
-            traj.modes[k],
-        );
-    }
-    policy.set_projection(projection);
-}
-
-fn record_value<const NX: usize, const NU: usize>(
-    v: &mut ValueFunction<NX>,
-    traj: &Trajectory<NX, NU>,
-    value: &[RiccatiState<NX>],
-) {
-    v.times.clone_from(&traj.times);
-    v.nominal.clone_from(&traj.states);
-    v.hessian.clear();
-    v.gradient.clear();
-    v.constraint_gradient.clear();
-    v.constant.clear();
-    for r in value {
-        v.hessian.push(r.s_mat);
-        v.gradient.push(r.s);
-        v.constraint_gradient.push(r.se);
-        v.constant.push(r.s0);
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_merit_slack_admits_a_small_rise_and_nothing_more() {
-        let mut ls = LineSearchSettings::default();
-        let (m0, d) = (10.0, 2.0);
-        // Armijo alone: a decrease of at least c α d.
-        assert!(accepts(&ls, m0, m0 - 1e-4 * d, 1.0, d));
-        assert!(!accepts(&ls, m0, m0 - 0.5e-4 * d, 1.0, d));
-        assert!(!accepts(&ls, m0, m0 + 1e-9, 1.0, d));
-        ls.merit_slack = 0.02;
-        assert!(accepts(&ls, m0, m0 + 0.19, 1.0, d));
-        assert!(accepts(&ls, m0, m0 + 0.2 - 1e-4 * d, 1.0, d));
-        assert!(!accepts(&ls, m0, m0 + 0.21, 1.0, d));
-        // Relative to |m₀| for a negative merit too.
-        assert!(accepts(&ls, -m0, -m0 + 0.19, 1.0, d));
-        assert!(!accepts(&ls, -m0, -m0 + 0.21, 1.0, d));
-        // An operating start accepts any finite merit, a NaN never.
-        assert!(accepts(&ls, f64::INFINITY, 1e300, 1.0, 0.0));
-        assert!(!accepts(&ls, m0, f64::NAN, 1.0, d));
-    }
-
-    #[test]
-    fn all_finite_finds_every_non_finite_entry() {
-        for len in [0, 1, 7, 8, 9, 24, 576] {
-            let mut v = vec![1.5e300; len];
-            assert!(all_finite(&v));
-            for i in 0..len {
-                for bad in [f64::INFINITY, f64::NEG_INFINITY, f64::NAN] {
-                    v[i] = bad;
-                    assert!(!all_finite(&v), "len {len}, entry {i}: {bad}");
-                }
-                v[i] = -0.0;
-            }
-            assert!(all_finite(&v));
-        }
-    }
-
-    /// `ẋ = Ax + Bu` with a state-dependent `A` (so points differ) and a quadratic cost.
-    struct Drift;
-    impl SwitchedSystem<2, 1> for Drift {
-        fn flow(
-            &self,
-            _: Mode,
-            _: f64,
-            x: &SVector<f64, 2>,
-            u: &SVector<f64, 1>,
-        ) -> SVector<f64, 2> {
-            SVector::from([x[1], -x[0].sin() + u[0]])
-        }
-        fn flow_linear(
-            &self,
-            mode: Mode,
-            t: f64,
-            x: &SVector<f64, 2>,
-            u: &SVector<f64, 1>,
-            out: &mut crate::FlowLinear<2, 1>,
-        ) {
-            out.value = self.flow(mode, t, x, u);
-            out.a = SMatrix::from([[0.0, -x[0].cos()], [1.0, 0.0]]);
-            out.b = SMatrix::from([[0.0, 1.0]]);
-        }
-        fn running_cost(&self, _: Mode, _: f64, x: &SVector<f64, 2>, u: &SVector<f64, 1>) -> f64 {
-            0.5 * (x.norm_squared() + 0.1 * u[0] * u[0])
-        }
-        fn running_cost_quadratic(
-            &self,
-            mode: Mode,
-            t: f64,
-            x: &SVector<f64, 2>,
-            u: &SVector<f64, 1>,
-            out: &mut CostQuadratic<2, 1>,
-        ) {
-            out.value = self.running_cost(mode, t, x, u);
-            out.dx = *x;
-            out.du = u * 0.1;
-            out.dxx = SMatrix::identity();
-            out.duu = SMatrix::from([[0.1]]);
-            out.dxu = SMatrix::zeros();
-        }
-    }
-
-    #[test]
-    fn the_lq_phase_gives_the_same_points_with_its_scratch_taken() {
-        let sys = Drift;
-        let settings = SlqSettings {
-            backward_form: BackwardForm::Discrete,
-            ..SlqSettings::default()
-        };
-        let mut traj = Trajectory::<2, 1>::default();
-        for k in 0..9 {
-            let t = 0.1 * k as f64;
-            traj.push(
-                t,
-                SVector::from([t.sin(), t.cos()]),
-                SVector::from([t]),
-                Mode(0),
-                false,
-            );
-        }
-        let n = traj.len();
-        // On one thread, as the solver with `threads = 1`: one scratch point, never contended.
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
-        let run = |scratch: &[Mutex<LqPoint<2, 1>>]| {
-            let mut lq = vec![sys.create_lq_point(); n];
-            let mut proj = vec![ProjectedLq::default(); n];
-            let mut proj_free = vec![ProjectedLq::default(); n];
-            let mut pinned = vec![0; n];
-            pool.install(|| {
-                lq_step(
-                    &sys,
-                    &settings,
-                    &traj,
-                    &[],
-                    None,
-                    false,
-                    0.0,
-                    None,
-                    &[],
-                    &mut lq,
-                    scratch,
-                    &mut proj,
-                    &mut proj_free,
-                    &mut pinned,
-                )
-            })
-            .unwrap();
-            (lq, proj)
-        };
-        let scratch = [Mutex::new(sys.create_lq_point())];
-        let (lq_free, proj_free) = run(&scratch);
-        // Built in the scratch point: the points' own storage stays untouched.
-        let zero = SMatrix::<f64, 2, 2>::zeros();
-        assert!(lq_free.iter().all(|p| p.flow.a == zero));
-        // A scratch point already taken (a nested task): the points' own storage, same data.
-        let guard = scratch[0].lock().unwrap();
-        let (lq_taken, proj_taken) = run(&scratch);
-        drop(guard);
-        assert_eq!(proj_taken, proj_free);
-        assert!(lq_taken.iter().all(|p| p.flow.a != zero));
-        assert!(proj_free.iter().all(|p| p.w_rank == Some(1)));
-    }
-
-    #[test]
-    fn lq_is_finite_reads_only_the_active_inequality_rows() {
-        let mut lq = LqPoint::<3, 2>::new(4);
-        lq.ineq.count = 2;
-        assert!(lq_is_finite(&lq));
-        lq.ineq.dx[(3, 1)] = f64::NAN;
-        lq.ineq.du[(2, 0)] = f64::INFINITY;
-        lq.ineq.value[2] = f64::NAN;
-        assert!(lq_is_finite(&lq));
-        lq.ineq.du[(1, 1)] = f64::NAN;
-        assert!(!lq_is_finite(&lq));
-        lq.ineq.du[(1, 1)] = 0.0;
-        lq.ineq.value[1] = f64::INFINITY;
-        assert!(!lq_is_finite(&lq));
-        lq.ineq.value[1] = 0.0;
-        lq.flow.b[(2, 1)] = f64::NEG_INFINITY;
-        assert!(!lq_is_finite(&lq));
-    }
 }
