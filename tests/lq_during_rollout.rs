@@ -55,42 +55,56 @@ fn same_bits(a: &[f64], b: &[f64]) -> bool {
 #[test]
 fn overlapped_lq_gives_the_same_iterates_bit_for_bit() {
     // How many points overlap depends on when the pool's other thread picks the consumer up
-    // (on an idle machine about 50 of 86 per call); that it happens at all is asserted, over
-    // all calls, so that the comparison is not between two plain runs.
+    // (on an idle machine about 50 of 86 per call; with other builds on the two cores often
+    // none in a whole run). That it happens at all is asserted, so that the comparison is not
+    // between two plain runs: the overlapped run is repeated (each repeat compared bit for
+    // bit) until some point overlapped, at most 10 times.
     let mut overlapped = 0;
-    for pass in [BackwardPass::Sequential, BackwardPass::Partitioned] {
-        let plain = run(false, pass, 4);
-        let with_overlap = run(true, pass, 4);
-        for (call, (a, b)) in plain.iter().zip(&with_overlap).enumerate() {
-            let (la, lb) = (&a.iterations[0], &b.iterations[0]);
-            assert_eq!(
-                la.lq_during_rollout, 0,
-                "{pass:?} call {call}: off means off"
-            );
-            println!(
-                "{pass:?} call {call}: {} of {} points overlapped",
-                lb.lq_during_rollout, lb.grid_points
-            );
-            overlapped += lb.lq_during_rollout;
-            assert_eq!(a.cost.to_bits(), b.cost.to_bits(), "{pass:?} call {call}");
-            assert_eq!(la.alpha.to_bits(), lb.alpha.to_bits());
-            assert!(same_bits(a.policy.times(), b.policy.times()));
-            for (ga, gb) in a.policy.gains().iter().zip(b.policy.gains()) {
-                assert!(
-                    same_bits(ga.as_slice(), gb.as_slice()),
-                    "{pass:?} call {call}"
-                );
-            }
-            for (xa, xb) in a.trajectory.states.iter().zip(&b.trajectory.states) {
-                assert!(
-                    same_bits(xa.as_slice(), xb.as_slice()),
-                    "{pass:?} call {call}"
-                );
-            }
+    for attempt in 0..10 {
+        for pass in [BackwardPass::Sequential, BackwardPass::Partitioned] {
+            overlapped += compare(pass, attempt);
+        }
+        if overlapped > 0 {
+            break;
         }
     }
     assert!(
         overlapped > 0,
-        "no point's LQ model was built during a rollout"
+        "no point's LQ model was built during a rollout in 10 runs"
     );
+}
+
+/// Plain against overlapped solves, bit for bit; the points overlapped in all calls.
+fn compare(pass: BackwardPass, attempt: usize) -> usize {
+    let mut overlapped = 0;
+    let plain = run(false, pass, 4);
+    let with_overlap = run(true, pass, 4);
+    for (call, (a, b)) in plain.iter().zip(&with_overlap).enumerate() {
+        let (la, lb) = (&a.iterations[0], &b.iterations[0]);
+        assert_eq!(
+            la.lq_during_rollout, 0,
+            "{pass:?} call {call}: off means off"
+        );
+        println!(
+            "{pass:?} run {attempt} call {call}: {} of {} points overlapped",
+            lb.lq_during_rollout, lb.grid_points
+        );
+        overlapped += lb.lq_during_rollout;
+        assert_eq!(a.cost.to_bits(), b.cost.to_bits(), "{pass:?} call {call}");
+        assert_eq!(la.alpha.to_bits(), lb.alpha.to_bits());
+        assert!(same_bits(a.policy.times(), b.policy.times()));
+        for (ga, gb) in a.policy.gains().iter().zip(b.policy.gains()) {
+            assert!(
+                same_bits(ga.as_slice(), gb.as_slice()),
+                "{pass:?} call {call}"
+            );
+        }
+        for (xa, xb) in a.trajectory.states.iter().zip(&b.trajectory.states) {
+            assert!(
+                same_bits(xa.as_slice(), xb.as_slice()),
+                "{pass:?} call {call}"
+            );
+        }
+    }
+    overlapped
 }
